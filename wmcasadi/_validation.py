@@ -1,0 +1,96 @@
+"""Argument checks shared by all modules: errors name the argument and both shapes."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .exceptions import DimensionError, InvalidInputError
+
+FloatArray = NDArray[np.float64]
+
+
+def as_matrix(name: str, value: Any, shape: tuple[int | None, int | None]) -> FloatArray:
+    """Return ``value`` as a finite float64 2-D array of the expected ``shape``.
+
+    Scalars become 1x1 matrices. ``None`` in ``shape`` accepts any size on that axis.
+
+    Raises
+    ------
+    DimensionError
+        If the shape differs; the message names ``name``, the expected and the actual shape.
+    InvalidInputError
+        If an entry is not finite or not a real number.
+    """
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name} must be a real matrix; got {value!r}") from exc
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    if arr.ndim != 2:
+        raise DimensionError(
+            f"{name} must be a 2-D matrix of shape {_fmt(shape)}; got an array of shape {arr.shape}"
+        )
+    for axis, expected in enumerate(shape):
+        if expected is not None and arr.shape[axis] != expected:
+            raise DimensionError(
+                f"Incompatible dimensions of {name}: expected {_fmt(shape)} but got {arr.shape}"
+            )
+    check_finite(name, arr)
+    return arr
+
+
+def as_vector(
+    name: str, value: Any, size: int | None = None, *, allow_inf: bool = False
+) -> FloatArray:
+    """Return ``value`` as a 1-D float64 array of length ``size``.
+
+    Raises
+    ------
+    DimensionError
+        If the length differs.
+    InvalidInputError
+        If an entry is NaN (or infinite, unless ``allow_inf``).
+    """
+    try:
+        arr = np.array(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name} must be a real vector; got {value!r}") from exc
+    if size is not None and arr.size != size:
+        raise DimensionError(
+            f"Incompatible dimensions of {name}: expected a vector of length {size} but got "
+            f"length {arr.size}"
+        )
+    if allow_inf:
+        if np.isnan(arr).any():
+            raise InvalidInputError(f"{name} contains NaN at index {int(np.argmax(np.isnan(arr)))}")
+    else:
+        check_finite(name, arr)
+    return arr
+
+
+def check_finite(name: str, arr: FloatArray) -> None:
+    """Raise :class:`InvalidInputError` naming the first non-finite entry of ``arr``."""
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InvalidInputError(f"{name} must be finite; entry {idx} is {arr[idx]!r}")
+
+
+def check_positive(name: str, value: float, *, strict: bool = True) -> float:
+    """Return ``value`` as float after checking it is (strictly) positive and finite."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name} must be a real number; got {value!r}") from exc
+    if not np.isfinite(v) or (v <= 0 if strict else v < 0):
+        kind = "> 0" if strict else ">= 0"
+        raise InvalidInputError(f"{name} must be finite and {kind}; got {value!r}")
+    return v
+
+
+def _fmt(shape: tuple[int | None, int | None]) -> str:
+    return "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
