@@ -20,3 +20,5 @@ from .exceptions import WmcasadiError as WmcasadiError
 from .plant import Plant as Plant
 
 __version__ = "0.1.0"
+
+from .gains import Gains as Gains

@@ -1,0 +1,6 @@
+"""All matplotlib code of wmcasadi; result objects' ``plot()`` methods delegate here.
+
+Every function takes a result and ``ax=None`` and returns ``(fig, axes)``.
+"""
+
+from __future__ import annotations
