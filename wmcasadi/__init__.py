@@ -17,8 +17,7 @@ from .exceptions import NonSmoothError as NonSmoothError
 from .exceptions import SimulationError as SimulationError
 from .exceptions import UnboundedJacobianError as UnboundedJacobianError
 from .exceptions import WmcasadiError as WmcasadiError
+from .gains import Gains as Gains
 from .plant import Plant as Plant
 
 __version__ = "0.1.0"
-
-from .gains import Gains as Gains

@@ -10,9 +10,7 @@ from collections.abc import Sequence
 __all__ = ["main"]
 
 #: Subcommand modules; each defines ``add_parser(subparsers)`` which sets ``func``.
-COMMAND_MODULES: tuple[str, ...] = (
-    "wmcasadi._cli_analyze",
-)
+COMMAND_MODULES: tuple[str, ...] = ("wmcasadi._cli_analyze",)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -56,8 +56,13 @@ class Gains:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON representation (lists of floats)."""
-        return {"kind": "wmcasadi.Gains", "name": self.name, "K": self.K.tolist(),
-                "L": self.L.tolist(), "G": self.G.tolist()}
+        return {
+            "kind": "wmcasadi.Gains",
+            "name": self.name,
+            "K": self.K.tolist(),
+            "L": self.L.tolist(),
+            "G": self.G.tolist(),
+        }
 
     @classmethod
     def from_dict(cls, data: Any) -> Gains:
@@ -67,8 +72,12 @@ class Gains:
         if not isinstance(data, dict) or not {"K", "L", "G"} <= set(data):
             raise FileFormatError("a gains record needs the keys 'K', 'L' and 'G'")
         try:
-            return cls(np.asarray(data["K"], dtype=float), np.asarray(data["L"], dtype=float),
-                       np.asarray(data["G"], dtype=float), name=str(data.get("name", "gains")))
+            return cls(
+                np.asarray(data["K"], dtype=float),
+                np.asarray(data["L"], dtype=float),
+                np.asarray(data["G"], dtype=float),
+                name=str(data.get("name", "gains")),
+            )
         except (TypeError, ValueError) as exc:
             raise FileFormatError(f"malformed gains record: {exc}") from exc
 
