@@ -1,0 +1,242 @@
+"""LMI plumbing shared by analysis and design: block matrices, solving, independent checks.
+
+Every condition is written once, as a function of a Jacobian ``A`` and the certificate
+matrices, in the normal form ``M(A) >= 0``. The same function builds the cvxpy constraint
+(with cvxpy variables) and re-evaluates the certificate in numpy for the check, so the
+check uses the solver's numbers but nothing of the solver's own feasibility claim.
+
+Margins (stated, see ``docs/certificates.md``): the solver is asked for
+``M(A_v) >= margin * I`` at every vertex ``A_v``; the certificate is accepted only if
+numpy's ``eigvalsh`` finds ``lambda_min(M(A_v)) >= margin / 10`` at every vertex and at the
+exact Jacobian of every sampled state of the box. Since ``M`` is affine in ``A`` and the
+Jacobians lie in the convex hull of the vertices, the vertex check implies the condition
+on the whole box; the sampled check guards the polytope itself.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+
+from ._validation import FloatArray
+
+__all__ = [
+    "DEFAULT_MARGIN",
+    "VERIFY_FRACTION",
+    "SolveInfo",
+    "Verification",
+    "bmat",
+    "symmetrize",
+    "solve",
+    "verify",
+]
+
+#: Default strictness margin requested from the solver on every LMI written as M >= 0.
+DEFAULT_MARGIN = 1e-6
+#: The independent check accepts lambda_min >= VERIFY_FRACTION * margin.
+VERIFY_FRACTION = 0.1
+
+Matrix = Any  # numpy array or cvxpy expression
+LMIFunction = Callable[[FloatArray], Sequence[Matrix]]
+
+
+def bmat(blocks: Sequence[Sequence[Matrix]]) -> Matrix:
+    """Block matrix from numpy or cvxpy blocks (cvxpy if any block is an expression)."""
+    if any(isinstance(b, cp.Expression) for row in blocks for b in row):
+        return cp.bmat([list(row) for row in blocks])
+    return np.block([[np.asarray(b, dtype=np.float64) for b in row] for row in blocks])
+
+
+def symmetrize(M: Matrix) -> Matrix:
+    """``(M + M^T) / 2``: cvxpy's ``>>`` constrains only the symmetric part, say it explicitly."""
+    return 0.5 * (M + M.T)
+
+
+@dataclass(frozen=True)
+class SolveInfo:
+    """Outcome of one cvxpy solve.
+
+    Attributes
+    ----------
+    status : str
+        cvxpy status; only ``"optimal"`` counts as success (``"optimal_inaccurate"`` does not).
+    solver : str
+        Solver name.
+    compile_time, solve_time : float
+        cvxpy compilation and solver time in seconds (wall time of ``solve`` minus solver time
+        when cvxpy reuses a compiled DPP problem).
+    iterations : int or None
+        Solver iterations.
+    message : str
+        Solver error text, if any.
+    """
+
+    status: str
+    solver: str
+    compile_time: float
+    solve_time: float
+    iterations: int | None = None
+    message: str = ""
+
+    @property
+    def optimal(self) -> bool:
+        """True only for status ``optimal``."""
+        return self.status == cp.OPTIMAL
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary."""
+        return {
+            "status": self.status,
+            "solver": self.solver,
+            "compile_time": self.compile_time,
+            "solve_time": self.solve_time,
+            "iterations": self.iterations,
+            "message": self.message,
+        }
+
+
+def solve(
+    problem: cp.Problem,
+    *,
+    solver: str = "CLARABEL",
+    solver_options: Mapping[str, Any] | None = None,
+) -> SolveInfo:
+    """Solve ``problem`` and return its :class:`SolveInfo`; never raises on solver failure."""
+    t0 = time.perf_counter()
+    message = ""
+    try:
+        problem.solve(solver=solver, **dict(solver_options or {}))
+        status = str(problem.status)
+    except cp.error.SolverError as exc:
+        status, message = "solver_error", str(exc)
+    wall = time.perf_counter() - t0
+    stats = problem.solver_stats if status != "solver_error" else None
+    solve_time = float(stats.solve_time) if stats is not None and stats.solve_time else 0.0
+    return SolveInfo(
+        status=status,
+        solver=solver,
+        compile_time=max(wall - solve_time, 0.0),
+        solve_time=solve_time,
+        iterations=None if stats is None else stats.num_iters,
+        message=message,
+    )
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Independent check of a certificate, made in numpy after the solve.
+
+    Attributes
+    ----------
+    margin : float
+        Required smallest eigenvalue of every condition written as ``M >= 0``.
+    vertex_min_eig : ndarray, shape (n_conditions, n_vertices)
+        ``lambda_min(M(A_v))`` for each condition and vertex.
+    sample_min_eig : ndarray, shape (n_conditions,)
+        Worst ``lambda_min`` over the exact Jacobians of the sampled states.
+    n_samples : int
+        Number of sampled states.
+    constant_min_eig : dict of str to float
+        ``lambda_min`` of state-independent conditions (``P - margin I`` etc.).
+    condition_names : tuple of str
+        Names of the state-dependent conditions, in row order.
+    passed : bool
+        True if every eigenvalue above is at least ``margin``.
+    """
+
+    margin: float
+    vertex_min_eig: FloatArray
+    sample_min_eig: FloatArray
+    n_samples: int
+    constant_min_eig: dict[str, float] = field(default_factory=dict)
+    condition_names: tuple[str, ...] = ()
+    passed: bool = False
+
+    @property
+    def worst(self) -> float:
+        """Smallest eigenvalue met anywhere in the check."""
+        vals = [self.vertex_min_eig.min(initial=np.inf), self.sample_min_eig.min(initial=np.inf)]
+        vals += list(self.constant_min_eig.values())
+        return float(min(vals))
+
+    def describe(self) -> str:
+        """One line for summaries."""
+        word = "passed" if self.passed else "FAILED"
+        return (
+            f"verification {word}: min eigenvalue {self.worst:.3e} (required >= "
+            f"{self.margin:.1e}) over {self.vertex_min_eig.shape[1]} vertices and "
+            f"{self.n_samples} sampled states"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary."""
+        return {
+            "margin": self.margin,
+            "passed": self.passed,
+            "worst": self.worst,
+            "condition_names": list(self.condition_names),
+            "vertex_min_eig": self.vertex_min_eig.tolist(),
+            "sample_min_eig": self.sample_min_eig.tolist(),
+            "n_samples": self.n_samples,
+            "constant_min_eig": dict(self.constant_min_eig),
+        }
+
+
+def min_eig(M: FloatArray) -> float:
+    """Smallest eigenvalue of the symmetric part of ``M``."""
+    M = np.asarray(M, dtype=np.float64)
+    return float(np.linalg.eigvalsh(0.5 * (M + M.T))[0])
+
+
+def verify(
+    conditions: LMIFunction,
+    vertices: Sequence[FloatArray] | FloatArray,
+    sample_jacobians: FloatArray,
+    *,
+    margin: float,
+    constants: Mapping[str, FloatArray] | None = None,
+    names: Sequence[str] = (),
+) -> Verification:
+    """Check ``conditions(A) >= margin`` at every vertex and every sampled Jacobian.
+
+    Parameters
+    ----------
+    conditions : callable
+        ``A -> [M_1(A), M_2(A), ...]`` in numpy, each required to be positive semidefinite.
+    vertices : sequence of (n, n) arrays
+        Vertices of the (closed-loop) Jacobian polytope.
+    sample_jacobians : ndarray, shape (N, n, n)
+        Exact (closed-loop) Jacobians at sampled states.
+    margin : float
+        Required smallest eigenvalue.
+    constants : mapping, optional
+        State-independent matrices that must also be ``>= margin`` (e.g. ``P``, ``-Q``).
+    names : sequence of str
+        Names of the conditions, for the record.
+    """
+    V = np.array([[min_eig(M) for M in conditions(A)] for A in vertices]).T
+    if len(sample_jacobians):
+        S = np.array([[min_eig(M) for M in conditions(A)] for A in sample_jacobians])
+        sample = S.min(axis=0)
+    else:
+        sample = np.full(V.shape[0], np.inf)
+    const = {k: min_eig(M) for k, M in (constants or {}).items()}
+    passed = bool(
+        np.all(V >= margin)
+        and np.all(sample >= margin)
+        and all(v >= margin for v in const.values())
+    )
+    return Verification(
+        margin=margin,
+        vertex_min_eig=V,
+        sample_min_eig=sample,
+        n_samples=int(len(sample_jacobians)),
+        constant_min_eig=const,
+        condition_names=tuple(names),
+        passed=passed,
+    )
