@@ -19,5 +19,7 @@ from .exceptions import UnboundedJacobianError as UnboundedJacobianError
 from .exceptions import WmcasadiError as WmcasadiError
 from .gains import Gains as Gains
 from .plant import Plant as Plant
+from .polytope import JacobianPolytope as JacobianPolytope
+from .polytope import SchedulingParameter as SchedulingParameter
 
 __version__ = "0.1.0"
