@@ -85,11 +85,19 @@ def affine_decomposition(
                 break
         else:
             groups.append([(a, 1.0)])
-    terms = []
+    terms, failures = [], []
     for group in groups:
         term = _term(plant, lower, upper, atoms, uses, group)
-        if term is not None:
+        if isinstance(term, str):
+            failures.append(term)
+        elif term is not None:
             terms.append(term)
+    if failures:
+        raise UnboundedJacobianError(
+            f"A_x of {plant.name} has no finite bound on the box lower={lower.tolist()}, "
+            f"upper={upper.tolist()}:\n" + "\n".join(failures) + "\nGive finite bounds on "
+            "these states that keep every term bounded and inside its domain."
+        )
     return A0, terms
 
 
@@ -146,37 +154,44 @@ def _term(
     atoms: list[ca.SX],
     uses: list[list[tuple[int, int, float]]],
     group: list[tuple[int, float]],
-) -> Term | None:
-    """The group's parameter, represented by its member with the tightest enclosure."""
+) -> Term | str | None:
+    """The group's parameter, represented by its member with the tightest enclosure.
+
+    Returns None if the group's contributions cancel, and a message if no member of the
+    group has a finite enclosure on the box.
+    """
     x, n = plant.x, plant.n_states
+    direction = np.zeros((n, n))  # in units of the group's first atom
+    for a, ratio in group:
+        for i, j, coef in uses[a]:
+            direction[i, j] += coef * ratio  # atom a = ratio * first atom
+    if not direction.any():
+        return None  # no bound needed for a term that cancels exactly
     best: tuple[float, int, float, float, float] | None = None  # width, atom, ratio, lo, hi
-    failure = ""
+    cause = ""
     for a, ratio in group:
         try:
             lo, hi = enclose(atoms[a], x, lower, upper)
         except InvalidInputError as exc:
-            failure = str(exc)
+            cause = str(exc)
             continue
         width = (hi - lo) / abs(ratio)  # in units of the group's first atom
-        if np.isfinite(width) and (best is None or width < best[0]):
+        if not np.isfinite(width):
+            cause = f"its term {atoms[a]} encloses to [{lo}, {hi}]"
+        elif best is None or width < best[0]:
             best = (width, a, ratio, lo, hi)
-        elif not np.isfinite(width):
-            failure = f"its term {atoms[a]} encloses to [{lo}, {hi}]"
     if best is None:
         i, j, _ = uses[group[0][0]][0]
-        deps = [plant.state_names[s] for s in range(n) if ca.depends_on(atoms[group[0][0]], x[s])]
-        raise UnboundedJacobianError(
-            f"A_x[{i}, {j}] = {plant.jacobian_expr[i, j]} has no finite bound on the box "
-            f"lower={lower.tolist()}, upper={upper.tolist()}: {failure}; give finite bounds "
-            f"on {', '.join(deps)} that keep the term bounded (and inside its domain)"
+        deps = [
+            f"{plant.state_names[s]} ({x[s].name()})"
+            for s in range(n)
+            if ca.depends_on(atoms[group[0][0]], x[s])
+        ]
+        return (
+            f"  A_x[{i}, {j}] = {plant.jacobian_expr[i, j]}: {cause} (depends on {', '.join(deps)})"
         )
     _, rep, rep_ratio, lo, hi = best
-    direction = np.zeros((n, n))
-    for a, ratio in group:
-        for i, j, coef in uses[a]:
-            direction[i, j] += coef * ratio / rep_ratio  # atom a = (ratio / rep_ratio) * rep
-    if not direction.any():
-        return None  # the group's contributions cancel exactly
+    direction /= rep_ratio  # the first atom is rep / rep_ratio
     entries = tuple(
         (int(i), int(j), float(direction[i, j]))
         for i, j in zip(*np.nonzero(direction), strict=True)
