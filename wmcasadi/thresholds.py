@@ -1,0 +1,180 @@
+r"""Detector thresholds: theoretical (Theorem 1) and empirical (false-alarm quantile).
+
+Theoretical: ``g_n = (||C|| xtilde_bar + nu_bar)^2`` (paper eq. dete_no_attack_pro) with
+xtilde_bar the ISS ultimate bound of the observer error from the Lemma 3 certificate
+``(A_x - L C)^T R + R (A_x - L C) <= -eps1 R`` on the state box:
+
+.. math:: \bar{\tilde x} = \frac{2}{\epsilon_1\sqrt{\lambda_{\min}(R)}}
+   \left(\|R^{1/2}\|\,\bar\omega + \|R^{1/2} L\|\,\bar\nu\right),
+
+derived in docs/threshold.md.  ``w_bar`` and ``nu_bar`` bound the *Euclidean* norms of
+omega(t) and nu(t); uniform noise in ``[-w_max, w_max]`` per component has
+``w_bar = sqrt(n) w_max`` (:meth:`~wmcasadi.UniformNoise.euclidean_bounds`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ._result import SimulationResult
+from ._validation import FloatArray, as_matrix, check_positive
+from .exceptions import InvalidInputError
+
+__all__ = [
+    "TheoreticalThreshold",
+    "observer_error_bound",
+    "theoretical_threshold",
+    "empirical_threshold",
+]
+
+
+@dataclass(frozen=True)
+class TheoreticalThreshold:
+    """Threshold of Theorem 1 and the bound it rests on.
+
+    Attributes
+    ----------
+    threshold : float
+        g_n = (||C|| xtilde_bar + nu_bar)^2.
+    xtilde_bar : float
+        Ultimate bound of ||x - xhat|| (valid while x and xhat stay in the certificate's box,
+        once the error is inside it, e.g. from xhat0 = x0).
+    w_bar, v_bar : float
+        Euclidean noise bounds used.
+    eps1 : float
+        Contraction rate of the observer certificate.
+    """
+
+    threshold: float
+    xtilde_bar: float
+    w_bar: float
+    v_bar: float
+    eps1: float
+
+
+def observer_error_bound(L: Any, R: Any, eps1: float, w_bar: float, v_bar: float) -> float:
+    """ISS ultimate bound xtilde_bar of the observer error (docs/threshold.md, eq. (5)).
+
+    Parameters
+    ----------
+    L : array_like, shape (n, p)
+        Observer gain.
+    R : array_like, shape (n, n)
+        Symmetric positive definite certificate of Lemma 3 (eq. obsv2).
+    eps1 : float
+        Its rate, > 0.
+    w_bar, v_bar : float
+        Bounds on the Euclidean norms ||omega(t)||, ||nu(t)||.
+
+    Returns
+    -------
+    float
+    """
+    R_ = as_matrix("R", R, (None, None))
+    n = R_.shape[0]
+    L_ = as_matrix("L", L, (n, None))
+    check_positive("eps1", eps1)
+    check_positive("w_bar", w_bar, strict=False)
+    check_positive("v_bar", v_bar, strict=False)
+    if not np.allclose(R_, R_.T, rtol=1e-9, atol=1e-12 * max(1.0, np.abs(R_).max())):
+        raise InvalidInputError("R must be symmetric")
+    Rs = 0.5 * (R_ + R_.T)
+    lam, V = np.linalg.eigh(Rs)
+    if lam.min() <= 0:
+        raise InvalidInputError(f"R must be positive definite; its smallest eigenvalue is {lam[0]}")
+    R_half = (V * np.sqrt(lam)) @ V.T
+    # sup ||R^(1/2) (omega - L nu)||: the triangle inequality, or the joint bound on
+    # [I, -L] col(omega, nu); both are valid, take the smaller.
+    split = np.sqrt(lam.max()) * w_bar + np.linalg.norm(R_half @ L_, 2) * v_bar
+    joint = np.linalg.norm(R_half @ np.hstack([np.eye(n), -L_]), 2) * np.hypot(w_bar, v_bar)
+    gain = min(split, joint)
+    return float(2.0 * gain / (eps1 * np.sqrt(lam.min())))
+
+
+def theoretical_threshold(
+    C: Any, L: Any, R: Any, eps1: float, w_bar: float, v_bar: float
+) -> TheoreticalThreshold:
+    """Threshold g_n of Theorem 1 (eq. dete_no_attack_pro) from the Lemma 3 certificate.
+
+    Parameters
+    ----------
+    C : array_like, shape (p, n)
+        Output matrix.
+    L, R, eps1, w_bar, v_bar
+        As in :func:`observer_error_bound`.
+
+    Returns
+    -------
+    TheoreticalThreshold
+    """
+    C_ = as_matrix("C", C, (None, None))
+    xt = observer_error_bound(L, R, eps1, w_bar, v_bar)
+    if C_.shape[1] != np.asarray(R).shape[0]:
+        raise InvalidInputError(
+            f"C has {C_.shape[1]} columns but R is {np.asarray(R).shape}; both must use n states"
+        )
+    g_n = (np.linalg.norm(C_, 2) * xt + v_bar) ** 2
+    return TheoreticalThreshold(
+        threshold=float(g_n), xtilde_bar=xt, w_bar=float(w_bar), v_bar=float(v_bar), eps1=eps1
+    )
+
+
+def empirical_threshold(
+    runs: Sequence[SimulationResult] | Any,
+    false_alarm_probability: float,
+    *,
+    t_range: tuple[float, float] | None = None,
+    timepts: Any = None,
+) -> float:
+    """Threshold with a target per-run false-alarm probability, from attack-free runs.
+
+    The threshold is the ``1 - false_alarm_probability`` quantile (``method="higher"``, so
+    an observed value) of the per-run maximum of g over ``t_range``: a run alarms falsely
+    iff its maximum exceeds the threshold.
+
+    Parameters
+    ----------
+    runs : sequence of SimulationResult, or array_like of shape (n_runs, n_times)
+        Attack-free runs (results with an attack are refused), or their g.
+    false_alarm_probability : float
+        Target probability in (0, 1) that an attack-free run raises an alarm in ``t_range``.
+    t_range : (float, float), optional
+        Window over which alarms count; default the whole run.
+    timepts : array_like, optional
+        Time grid when ``runs`` is an array (needed with ``t_range``).
+
+    Returns
+    -------
+    float
+    """
+    p = float(false_alarm_probability)
+    if not 0.0 < p < 1.0:
+        raise InvalidInputError(f"false_alarm_probability must be in (0, 1); got {p}")
+    if isinstance(runs, Sequence) and runs and isinstance(runs[0], SimulationResult):
+        if any(r.attack_start is not None for r in runs):
+            raise InvalidInputError("empirical_threshold needs attack-free runs")
+        g = np.stack([r.g for r in runs])
+        t: FloatArray | None = runs[0].t
+    else:
+        g = np.atleast_2d(np.asarray(runs, dtype=np.float64))
+        t = None if timepts is None else np.asarray(timepts, dtype=np.float64)
+    if g.shape[0] < 2:
+        raise InvalidInputError("need at least two runs for a quantile")
+    if t_range is not None:
+        if t is None or t.shape[0] != g.shape[1]:
+            raise InvalidInputError("t_range needs the runs' time grid (timepts)")
+        sel = (t >= t_range[0] - 1e-9) & (t <= t_range[1] + 1e-9)
+        if not sel.any():
+            raise InvalidInputError(f"t_range {t_range} contains no sample")
+        g = g[:, sel]
+    peaks = g.max(axis=1)
+    if p < 1.0 / g.shape[0]:
+        raise InvalidInputError(
+            f"false_alarm_probability = {p} needs at least {int(np.ceil(1 / p))} runs; got "
+            f"{g.shape[0]}"
+        )
+    return float(np.quantile(peaks, 1.0 - p, method="higher"))
