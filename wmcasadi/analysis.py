@@ -41,6 +41,10 @@ __all__ = [
 ]
 
 _MARGIN_TRIES = (1.0, 10.0, 100.0)  # re-solve with a larger margin if the check fails
+#: When the optimum is approached only as ||P|| or ||Q|| grows without bound the solver ends
+#: "inaccurate"; the problem is then re-solved with ||X|| <= this bound (a restriction, so
+#: the certificate stays sound).
+CERTIFICATE_NORM_BOUND = 1e4
 
 
 class _Setup:
@@ -108,8 +112,13 @@ def _optimise_gain(
         cons = [conds(A, X, gamma)[0] >> mu * I_all for A in vertices]
         cons.append(sign * X >> mu * np.eye(n))
         objective = cp.Minimize(gamma) if sense == "upper" else cp.Maximize(gamma)
-        prob = cp.Problem(objective, cons)
-        info = solve(prob, solver=solver, solver_options=solver_options)
+        info = solve(cp.Problem(objective, cons), solver=solver, solver_options=solver_options)
+        if info.status == cp.OPTIMAL_INACCURATE:
+            bounded = [*cons, sign * X << CERTIFICATE_NORM_BOUND * np.eye(n)]
+            info = solve(
+                cp.Problem(objective, bounded), solver=solver, solver_options=solver_options
+            )
+            diagnostics["norm_bound"] = CERTIFICATE_NORM_BOUND
         if not info.optimal or X.value is None or gamma.value is None:
             last = (info, None)
             break  # a larger margin will not cure infeasibility or a solver failure

@@ -16,6 +16,7 @@ from .lmi import Matrix, bmat, symmetrize
 
 __all__ = [
     "upper_gain_condition",
+    "performance_condition_dual",
     "lower_gain_condition",
     "rate_condition",
     "detection_system",
@@ -47,6 +48,30 @@ def upper_gain_condition(
     M12 = P @ B + C.T @ D
     M22 = D.T @ D - gamma * np.eye(m)
     return symmetrize(-bmat([[M11, M12], [M12.T, M22]]))
+
+
+def performance_condition_dual(
+    APs: Matrix, B: Matrix, CPs: Matrix, D: Matrix, Ps: Matrix, alpha: Any, eps: float
+) -> Matrix:
+    r"""Proposition 4 as printed (eq. LMI_L_infinityG, ERRATA 2), in ``P_s = P^{-1}``, as ``M >= 0``.
+
+    .. math::
+        -\begin{bmatrix} A P_s + P_s A^\top + \epsilon P_s & B & P_s C^\top \\
+        \star & -\alpha I & D^\top \\ \star & \star & -I \end{bmatrix} \succeq 0
+
+    for the performance system ``(A, B, C, D)`` of :func:`performance_system`, given the
+    products ``APs = A P_s`` and ``CPs = C P_s``. With ``Y = K P_s``: ``APs = A_x P_s - B Y``
+    and, for the paper's output, ``CPs = C P_s - D Y``: linear in ``(P_s, Y, G)``.
+    """
+    m, p = B.shape[1], CPs.shape[0]
+    M = bmat(
+        [
+            [APs + APs.T + eps * Ps, B, CPs.T],
+            [B.T, -alpha * np.eye(m), D.T],
+            [CPs, D, -np.eye(p)],
+        ]
+    )
+    return symmetrize(-M)
 
 
 def lower_gain_condition(

@@ -16,6 +16,7 @@ on the whole box; the sampled check guards the polytope itself.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -110,7 +111,10 @@ def solve(
     t0 = time.perf_counter()
     message = ""
     try:
-        problem.solve(solver=solver, **dict(solver_options or {}))
+        with warnings.catch_warnings():
+            # cvxpy warns on inaccurate solutions; the status says it and is acted on
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+            problem.solve(solver=solver, **dict(solver_options or {}))
         status = str(problem.status)
     except cp.error.SolverError as exc:
         status, message = "solver_error", str(exc)
