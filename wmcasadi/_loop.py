@@ -1,10 +1,14 @@
 r"""CasADi construction of the closed loop: one CVODES step, chained by ``mapaccum``.
 
-Per run the integrated state is ``s = (x, xhat, theta)`` plus the residual-energy
-accumulator ``e`` (reset to 0 at every step, so that each step's increment is integrated
-under CVODES' error control).  Per step the parameters are
+Per run the state chained from step to step is ``s = (x, xhat)``.  Within a step CVODES
+also integrates the watermark generator theta (restarted from its anchor theta_k, a
+tight-tolerance solution of the generator alone: the generator is chaotic, and the loop's
+per-step errors would otherwise be amplified by its positive Lyapunov exponent) and the
+residual-energy accumulator ``e`` (reset to 0 at every step, so that each increment is
+integrated under CVODES' error control; it integrates ``||r||^2 / dt``, the step's mean
+energy, so that ``atol`` acts on the scale of g).  Per step the parameters are
 
-``q = (omega, nu, xi_sample, du, replace, replaying, y_replayed)``
+``q = (omega, nu, xi_sample, du, replace, replaying, y_replayed, theta_k)``
 
 held constant over ``[t_k, t_k+1)``.  At ``t_k`` the sensor sends
 ``y_k = C x_k + D u_plant(t_k) + nu_k``; the observer receives ``y_k`` or, while
@@ -14,7 +18,7 @@ replaying, ``y_replayed`` (bit for bit, via ``if_else``).  Over the step:
    u &= -K\hat x + G\xi,\quad u_{plant} = (1-\rho)u + \delta u,\\
    \dot x &= f(x) + B u_{plant} + \omega,\\
    \dot{\hat x} &= f(\hat x) + B u + L (y_{rec} - C\hat x - D u),\\
-   \dot\theta &= \text{rhs}(\theta),\quad \dot e = \|y_{rec} - C\hat x - D u\|^2.
+   \dot\theta &= \text{rhs}(\theta),\quad \dot e = \|y_{rec} - C\hat x - D u\|^2 / dt.
 
 CVODES is re-initialised at every step (each call of the one-step integrator starts afresh),
 which is the restart at every input jump that CasADi's multi-point grid does not do
@@ -97,13 +101,19 @@ class Layout:
 
     @property
     def n_s(self) -> int:
-        """Per-run state (x, xhat, theta)."""
-        return 2 * self.n + self.n_theta
+        """Per-run state chained across steps (x, xhat)."""
+        return 2 * self.n
+
+    @property
+    def n_int(self) -> int:
+        """Per-run state integrated within a step (x, xhat, theta, e)."""
+        return 2 * self.n + self.n_theta + 1
 
     @property
     def n_q(self) -> int:
-        """Per-step parameters (omega, nu, xi_sample, du, replace, replaying, y_replayed)."""
-        return self.n + 2 * self.p + 2 * self.m + 2
+        """Per-step parameters (omega, nu, xi_sample, du, replace, replaying, y_replayed,
+        theta_k)."""
+        return self.n + 2 * self.p + 2 * self.m + 2 + self.n_theta
 
     @property
     def n_out(self) -> int:
@@ -113,7 +123,16 @@ class Layout:
     def q_slices(self) -> dict[str, slice]:
         """Slices of the parameter vector q."""
         n, m, p = self.n, self.m, self.p
-        edges = {"omega": n, "nu": p, "xi": m, "du": m, "replace": 1, "replaying": 1, "y_par": p}
+        edges = {
+            "omega": n,
+            "nu": p,
+            "xi": m,
+            "du": m,
+            "replace": 1,
+            "replaying": 1,
+            "y_par": p,
+            "theta": self.n_theta,
+        }
         return _slices(edges)
 
     def out_slices(self) -> dict[str, slice]:
@@ -158,14 +177,14 @@ class CompiledLoop:
         self.solver = solver
         self.batch_size = int(batch_size)
         self._runs: dict[int, ca.Function] = {}
-        out1, ode1 = _single_run_functions(plant, gains, watermark, lay)
+        out1, ode1 = _single_run_functions(plant, gains, watermark, lay, self.dt)
         B = self.batch_size
         n_po = n + p + 2 * m + 1  # ODE parameters: omega, y_rec, xi_sample, du, replace
 
         # Stacked ODE, built symbolically in SX (mapped single-run right-hand side).
-        X = ca.SX.sym("X", (lay.n_s + 1) * B)
+        X = ca.SX.sym("X", lay.n_int * B)
         P = ca.SX.sym("P", n_po * B)
-        rhs = ode1.map(B)(ca.reshape(X, lay.n_s + 1, B), ca.reshape(P, n_po, B))
+        rhs = ode1.map(B)(ca.reshape(X, lay.n_int, B), ca.reshape(P, n_po, B))
         dae = {"x": X, "p": P, "ode": ca.vec(rhs)}
         self.integrator = ca.integrator(
             "loop_step", "cvodes", dae, 0.0, self.dt, solver.cvodes_options()
@@ -184,10 +203,12 @@ class CompiledLoop:
             Qr[qs["du"], :],
             Qr[qs["replace"], :],
         )
-        x0 = ca.vertcat(Sr, ca.MX.zeros(1, B))
-        xf = ca.reshape(self.integrator(x0=ca.vec(x0), p=ca.vec(p_ode))["xf"], lay.n_s + 1, B)
+        x0 = ca.vertcat(Sr, Qr[qs["theta"], :], ca.MX.zeros(1, B))
+        xf = ca.reshape(self.integrator(x0=ca.vec(x0), p=ca.vec(p_ode))["xf"], lay.n_int, B)
         S_next = ca.vec(xf[: lay.n_s, :])
-        OUT = ca.vec(ca.vertcat(xf[lay.n_s, :], O))
+        # The accumulator integrates the step's *mean* residual energy (scale of g, not of
+        # g dt), so that atol is an absolute tolerance on g; times dt it is the increment.
+        OUT = ca.vec(ca.vertcat(self.dt * xf[lay.n_int - 1, :], O))
         self.step = ca.Function(
             "loop_step_io", [S, Q], [S_next, OUT], ["S", "Q"], ["S_next", "OUT"]
         )
@@ -201,7 +222,7 @@ class CompiledLoop:
 
 
 def _single_run_functions(
-    plant: Plant, gains: Gains, watermark: Watermark, lay: Layout
+    plant: Plant, gains: Gains, watermark: Watermark, lay: Layout, dt: float
 ) -> tuple[ca.Function, ca.Function]:
     """Sample-time outputs and ODE right-hand side of one run, as SX Functions."""
     n, m, p = lay.n, lay.m, lay.p
@@ -210,9 +231,10 @@ def _single_run_functions(
     f = plant.f_function
 
     s = ca.SX.sym("s", lay.n_s)
-    x, xhat, theta = s[:n], s[n : 2 * n], s[2 * n :]
+    x, xhat = s[:n], s[n : 2 * n]
     q = ca.SX.sym("q", lay.n_q)
     qs = lay.q_slices()
+    theta = q[qs["theta"]]
     xi = ca.reshape(watermark.output(theta, q[qs["xi"]]), m, 1)
     u = -ca.mtimes(K, xhat) + ca.mtimes(G, xi)
     rho = q[qs["replace"]]
@@ -229,8 +251,8 @@ def _single_run_functions(
         ["out"],
     )
 
-    xe = ca.SX.sym("xe", lay.n_s + 1)
-    x, xhat, theta = xe[:n], xe[n : 2 * n], xe[2 * n : lay.n_s]
+    xe = ca.SX.sym("xe", lay.n_int)
+    x, xhat, theta = xe[:n], xe[n : 2 * n], xe[2 * n : lay.n_int - 1]
     po = ca.SX.sym("po", n + p + 2 * m + 1)
     omega, y_rec_c = po[:n], po[n : n + p]
     xi_sample, du, rho = po[n + p : n + p + m], po[n + p + m : n + p + 2 * m], po[-1]
@@ -242,7 +264,11 @@ def _single_run_functions(
     dxhat = f(xhat) + ca.mtimes(B_, u) + ca.mtimes(L, r)
     dtheta = ca.reshape(watermark.rhs(theta), lay.n_theta, 1)
     ode1 = ca.Function(
-        "loop_rhs", [xe, po], [ca.vertcat(dx, dxhat, dtheta, ca.sumsqr(r))], ["xe", "p"], ["ode"]
+        "loop_rhs",
+        [xe, po],
+        [ca.vertcat(dx, dxhat, dtheta, ca.sumsqr(r) / dt)],
+        ["xe", "p"],
+        ["ode"],
     )
     return out1, ode1
 

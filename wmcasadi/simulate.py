@@ -25,7 +25,7 @@ from .exceptions import InvalidInputError, SimulationError
 from .gains import Gains
 from .noise import Noise, UniformNoise
 from .plant import Plant
-from .watermarks import ChaoticWatermark, NoWatermark, Watermark
+from .watermarks import NoWatermark, Watermark
 
 __all__ = ["Scenario", "simulate", "simulate_batch"]
 
@@ -225,15 +225,15 @@ def simulate_batch(
     bs = min(len(seeds), 64) if batch_size is None else int(batch_size)
     if bs < 1:
         raise InvalidInputError(f"batch_size must be >= 1; got {batch_size}")
-    if isinstance(scenario.watermark, ChaoticWatermark):
-        # Cheap pre-check on the generator alone: a clear error instead of a CVODES failure.
-        scenario.watermark.trajectory(scenario.t_final, scenario.dt)
+    # The generator alone, integrated once at tight tolerance (raises a clear error if it
+    # diverges); the loop restarts theta from it at every step.
+    theta = scenario.watermark.states(scenario.n_steps + 1, scenario.dt)
     results: list[SimulationResult] = []
     for i in range(0, len(seeds), bs):
         chunk = seeds[i : i + bs]
         # The last chunk is padded with its own first seed so that one compiled size serves.
         padded = chunk + [chunk[0]] * (bs - len(chunk))
-        results.extend(_run_batch(scenario, padded)[: len(chunk)])
+        results.extend(_run_batch(scenario, padded, theta)[: len(chunk)])
     return results
 
 
@@ -243,7 +243,7 @@ def _check_seed(seed: Any) -> int:
     return int(seed)
 
 
-def _inputs(scenario: Scenario, seed: int, lay: Any) -> FloatArray:
+def _inputs(scenario: Scenario, seed: int, lay: Any, theta: FloatArray) -> FloatArray:
     """Per-step parameters q of one run, shape ``(n_q, N + 1)``."""
     plant = scenario.plant
     n, m, p = plant.n_states, plant.n_inputs, plant.n_outputs
@@ -256,6 +256,7 @@ def _inputs(scenario: Scenario, seed: int, lay: Any) -> FloatArray:
     q[qs["omega"]] = omega
     q[qs["nu"]] = nu
     q[qs["xi"]] = xi
+    q[qs["theta"]] = theta
     attack = scenario.attack
     if isinstance(attack, ReplayAttack):
         S = steps_of(attack.start, scenario.dt, "attack start")
@@ -266,14 +267,14 @@ def _inputs(scenario: Scenario, seed: int, lay: Any) -> FloatArray:
     return q
 
 
-def _run_batch(scenario: Scenario, seeds: list[int]) -> list[SimulationResult]:
+def _run_batch(scenario: Scenario, seeds: list[int], theta: FloatArray) -> list[SimulationResult]:
     B = len(seeds)
     loop = scenario.compiled(B)
     lay = loop.layout
     N = scenario.n_steps
     qs, os_ = lay.q_slices(), lay.out_slices()
-    Q = np.stack([_inputs(scenario, s, lay) for s in seeds])  # (B, n_q, N + 1)
-    s0 = np.concatenate([scenario.x0, scenario.xhat0, scenario.watermark.initial_state()])
+    Q = np.stack([_inputs(scenario, s, lay, theta) for s in seeds])  # (B, n_q, N + 1)
+    s0 = np.concatenate([scenario.x0, scenario.xhat0])
     S0 = np.tile(s0, B)
     attack = scenario.attack
     S_start = steps_of(attack.start, scenario.dt, "attack start") if attack.start else N
@@ -301,7 +302,7 @@ def _run_batch(scenario: Scenario, seeds: list[int]) -> list[SimulationResult]:
     last = _outputs(loop, states[:, :, N], Q[:, :, N])
     outs[:, 1:, N] = last
     outs[:, 0, N] = 0.0
-    return [_assemble(scenario, seeds[j], states[j], outs[j], lay) for j in range(B)]
+    return [_assemble(scenario, seeds[j], states[j], outs[j], theta, lay) for j in range(B)]
 
 
 def _outputs(loop: CompiledLoop, S: FloatArray, Q: FloatArray) -> FloatArray:
@@ -340,9 +341,7 @@ def _state_label(scenario: Scenario, i: int) -> str:
     n = len(names)
     if i < n:
         return f"plant state {names[i]} (x[{i}])"
-    if i < 2 * n:
-        return f"observer state {names[i - n]} (xhat[{i - n}])"
-    return f"watermark state theta[{i - 2 * n}]"
+    return f"observer state {names[i - n]} (xhat[{i - n}])"
 
 
 def _check_blowup(scenario: Scenario, states: FloatArray, B: int) -> None:
@@ -394,7 +393,7 @@ def _diagnose_failure(
 
 
 def _assemble(
-    scenario: Scenario, seed: int, s: FloatArray, out: FloatArray, lay: Any
+    scenario: Scenario, seed: int, s: FloatArray, out: FloatArray, theta: FloatArray, lay: Any
 ) -> SimulationResult:
     n = lay.n
     os_ = {k: slice(v.start + 1, v.stop + 1) for k, v in lay.out_slices().items()}
@@ -418,7 +417,7 @@ def _assemble(
         t=t,
         x=x.copy(),
         xhat=xhat.copy(),
-        theta=s[2 * n :].copy(),
+        theta=theta.copy(),
         y_sent=out[os_["y_sent"]].copy(),
         y_received=out[os_["y_rec"]].copy(),
         u=out[os_["u"]].copy(),

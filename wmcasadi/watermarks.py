@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -53,8 +53,9 @@ class Watermark:
     """Protocol of a watermark signal xi(t) in R^m, as consumed by the closed loop.
 
     The loop evaluates ``xi = output(theta, sample)`` where ``theta`` are the watermark's
-    internal states (integrated with the loop, ``theta' = rhs(theta)``) and ``sample`` is
-    the value drawn by :meth:`samples` for the current sample step (held constant over it).
+    internal states (integrated with the loop, ``theta' = rhs(theta)``, restarted at each
+    sample step from :meth:`states`) and ``sample`` is the value drawn by :meth:`samples`
+    for the current sample step (held constant over it).
     Subclass :class:`SampledWatermark` or :class:`DynamicWatermark` rather than this class.
     """
 
@@ -83,6 +84,10 @@ class Watermark:
     ) -> FloatArray:
         """Per-step samples, shape ``(n_inputs, n_samples)`` (time-last); zeros by default."""
         return np.zeros((n_inputs, n_samples))
+
+    def states(self, n_samples: int, dt: float) -> FloatArray:
+        """theta at the sample times, ``(n_states, n_samples)``; the loop restarts from them."""
+        return np.zeros((0, n_samples))
 
     def check(self, n_inputs: int, dt: float) -> None:  # noqa: B027 - optional hook
         """Raise :class:`~wmcasadi.InvalidInputError` if unusable with m inputs and step dt."""
@@ -121,6 +126,62 @@ class DynamicWatermark(Watermark, ABC):
     @abstractmethod
     def output(self, theta: ca.SX, sample: ca.SX) -> ca.SX:
         """xi as an SX of theta (the sample is zero for dynamic watermarks)."""
+
+    #: ``||theta||`` above which the generator is declared divergent.
+    divergence_bound: float = float("inf")
+
+    def states(self, n_samples: int, dt: float) -> FloatArray:
+        """theta on the sample grid, ``(n_states, n_samples)``: the loop's anchors."""
+        return self.trajectory((n_samples - 1) * dt, dt)[1]
+
+    def trajectory(self, t_final: float, dt: float = 0.01) -> tuple[FloatArray, FloatArray]:
+        """Integrate the generator alone with tight tolerances (CVODES, rtol 1e-12).
+
+        Autonomous, so a multi-point output grid is safe here (no input jumps).  The loop
+        restarts theta from these values at every step: a chaotic generator amplifies any
+        integration error exponentially, so its trajectory is computed once, accurately.
+
+        Returns
+        -------
+        t : ndarray, shape (n_times,)
+        theta : ndarray, shape (n_theta, n_times)
+            Time-last.
+
+        Raises
+        ------
+        SimulationError
+            If ``||theta||`` exceeds ``divergence_bound`` (the start is outside the basin of
+            the attractor); the message gives the time of divergence.
+        """
+        check_positive("dt", dt)
+        check_positive("t_final", t_final, strict=False)
+        n_times = int(round(t_final / dt)) + 1
+        t = np.arange(n_times, dtype=np.float64) * dt
+        theta0 = np.asarray(self.initial_state(), dtype=np.float64)
+        if n_times == 1:
+            return t, theta0[:, None].copy()
+        th = ca.SX.sym("theta", self.n_states)
+        bound = self.divergence_bound
+        rhs = ca.reshape(self.rhs(th), self.n_states, 1)
+        if np.isfinite(bound):
+            # Freeze beyond 10x the bound instead of letting CVODES chase infinity.
+            rhs = ca.if_else(ca.norm_2(th) < 10 * bound, rhs, 0 * th)
+        integ = ca.integrator(
+            "watermark_generator", "cvodes", {"x": th, "ode": rhs}, 0.0, t[1:],
+            {"abstol": 1e-12, "reltol": 1e-12, "max_num_steps": 1000000},
+        )  # fmt: skip
+        theta = np.hstack([theta0[:, None], np.asarray(integ(x0=theta0)["xf"])])
+        norms = np.linalg.norm(theta, axis=0)
+        bad = ~np.isfinite(norms) | (norms > bound)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise SimulationError(
+                f"watermark generator {self.name!r} diverges: ||theta|| = {norms[k]:.3g} > "
+                f"divergence_bound = {bound:g} at t = {t[k]:.2f} s from theta0 = "
+                f"{theta0.tolist()}; start on the attractor (e.g. the default theta0 of "
+                "ChaoticWatermark.rossler_prototype4, or a point reached after a transient)"
+            )
+        return t, theta
 
 
 @dataclass(frozen=True, eq=False)
@@ -272,7 +333,6 @@ class ChaoticWatermark(DynamicWatermark):
     theta0: FloatArray
     divergence_bound: float = 1e3
     name: str = "chaotic"
-    _theta_sym: Any = field(repr=False, default=None)
 
     def __init__(
         self,
@@ -310,7 +370,6 @@ class ChaoticWatermark(DynamicWatermark):
             self, "divergence_bound", check_positive("divergence_bound", divergence_bound)
         )
         object.__setattr__(self, "name", str(name))
-        object.__setattr__(self, "_theta_sym", theta)
 
     @classmethod
     def rossler_prototype4(
@@ -371,46 +430,6 @@ class ChaoticWatermark(DynamicWatermark):
         }
 
     # ------------------------------------------------------------- generator alone
-    def trajectory(self, t_final: float, dt: float = 0.01) -> tuple[FloatArray, FloatArray]:
-        """Integrate the generator alone (CVODES, tight tolerances).
-
-        Autonomous, so a multi-point output grid is safe here (no input jumps).
-
-        Returns
-        -------
-        t : ndarray, shape (n_times,)
-        theta : ndarray, shape (n_theta, n_times)
-            Time-last.
-
-        Raises
-        ------
-        SimulationError
-            If ``||theta||`` exceeds ``divergence_bound`` (the start is outside the basin of
-            the attractor); the message gives the time of divergence.
-        """
-        check_positive("t_final", t_final)
-        n_times = int(round(t_final / dt)) + 1
-        t = np.linspace(0.0, (n_times - 1) * dt, n_times)
-        th = self._theta_sym
-        # Stop cleanly at the divergence bound instead of letting CVODES chase infinity.
-        limited = ca.if_else(ca.norm_2(th) < 10 * self.divergence_bound, self.rhs(th), 0 * th)
-        integ = ca.integrator(
-            "theta", "cvodes", {"x": th, "ode": limited}, 0.0, t[1:],
-            {"abstol": 1e-10, "reltol": 1e-10, "max_num_steps": 100000},
-        )  # fmt: skip
-        theta = np.hstack([self.theta0[:, None], np.asarray(integ(x0=self.theta0)["xf"])])
-        norms = np.linalg.norm(theta, axis=0)
-        bad = ~np.isfinite(norms) | (norms > self.divergence_bound)
-        if bad.any():
-            k = int(np.argmax(bad))
-            raise SimulationError(
-                f"chaotic watermark {self.name!r} diverges: ||theta|| = {norms[k]:.3g} > "
-                f"divergence_bound = {self.divergence_bound:g} at t = {t[k]:.2f} s from "
-                f"theta0 = {self.theta0.tolist()}; start on the attractor (e.g. the default "
-                "theta0 of rossler_prototype4, or a point reached after a transient)"
-            )
-        return t, theta
-
     def power(self, t_final: float = 500.0, dt: float = 0.01) -> WatermarkPower:
         """Measured average and peak of ||xi||^2 along the generator from theta0."""
         t, theta = self.trajectory(t_final, dt)
