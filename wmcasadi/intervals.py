@@ -40,6 +40,8 @@ _PI = +iv.pi  # outward-rounded enclosure of pi (unary + makes the lazy constant
 # bits: the same trust in libmp that mpmath.iv's own exp/sin/log place in it.
 _POINT_PREC = 113
 _SLACK = iv.mpf([1 - 2.0**-80, 1 + 2.0**-80])
+_HUGE = libmp.from_man_exp(1, 1100)  # 2^1100, see _clamp
+_NEG_HUGE = libmp.mpf_neg(_HUGE)
 
 
 class _DomainError(Exception):
@@ -126,9 +128,9 @@ def _evaluate(fun: ca.Function, box: list[Interval]) -> Interval:
         elif op == ca.OP_CONST:
             work[res[0]] = iv.mpf(fun.instruction_constant(k))
         elif op in _UNARY:
-            work[res[0]] = _UNARY[op](work[args[0]])
+            work[res[0]] = _clamp(_UNARY[op](work[args[0]]))
         elif op in _BINARY:
-            work[res[0]] = _BINARY[op](work[args[0]], work[args[1]])
+            work[res[0]] = _clamp(_BINARY[op](work[args[0]], work[args[1]]))
         else:
             raise InvalidInputError(
                 f"interval enclosure does not support the CasADi operation "
@@ -138,6 +140,25 @@ def _evaluate(fun: ca.Function, box: list[Interval]) -> Interval:
 
 
 # ------------------------------------------------------------------ operations
+def _clamp(X: Interval) -> Interval:
+    """Widen endpoints beyond +-2^1100 to +-inf (lower bounds to +-2^1100).
+
+    mpmath has unbounded exponents, so exp(exp(exp(exp(x)))) would build integers with
+    millions of digits. Beyond float64's range (2^1024) the magnitude no longer matters for
+    the float result, and widening keeps the enclosure sound.
+    """
+    a, b = X._mpi_
+    if libmp.mpf_gt(b, _HUGE):
+        b = libmp.finf
+    elif libmp.mpf_lt(b, _NEG_HUGE):
+        b = _NEG_HUGE
+    if libmp.mpf_lt(a, _NEG_HUGE):
+        a = libmp.fninf
+    elif libmp.mpf_gt(a, _HUGE):
+        a = _HUGE
+    return iv.make_mpf((a, b))
+
+
 def _check_domain(name: str, X: Interval, low: float, high: float = np.inf) -> None:
     if X.a < low or X.b > high:
         raise _DomainError(f"{name} of {X} leaves its real domain [{low}, {high}]")
@@ -226,6 +247,16 @@ def _atan2(Y: Interval, X: Interval) -> Interval:
     return iv.atan2(Y, X)
 
 
+def _tan(X: Interval) -> Interval:
+    # mpmath's iv.tan is sin(X)/cos(X), sound but loose. A finite result means the cos
+    # enclosure excludes 0, so X holds no pole and tan is increasing on X: the values at
+    # the endpoints are the exact range. Across a pole mpmath returns [-inf, inf].
+    T = iv.tan(X)
+    if T.a == -np.inf or T.b == np.inf:
+        return T
+    return iv.mpf([iv.tan(X.a).a, iv.tan(X.b).b])
+
+
 def _sq(X: Interval) -> Interval:
     return X**2
 
@@ -243,7 +274,7 @@ _UNARY: dict[int, Callable[[Interval], Interval]] = {
     ca.OP_LOG1P: lambda X: _log("log1p (log of 1 + x)", 1 + X),
     ca.OP_SIN: iv.sin,
     ca.OP_COS: iv.cos,
-    ca.OP_TAN: iv.tan,  # mpmath returns [-inf, inf] across a pole
+    ca.OP_TAN: _tan,
     ca.OP_TANH: _tanh,
     ca.OP_SINH: _monotone("sinh", libmp.mpf_sinh),
     ca.OP_COSH: _cosh,
