@@ -53,7 +53,7 @@ def upper_gain_condition(
 def performance_condition_dual(
     APs: Matrix, B: Matrix, CPs: Matrix, D: Matrix, Ps: Matrix, alpha: Any, eps: float
 ) -> Matrix:
-    r"""Proposition 4 as printed (eq. LMI_L_infinityG, ERRATA 2), in ``P_s = P^{-1}``, as ``M >= 0``.
+    r"""Proposition 4 as printed (eq. LMI_L_infinityG, ERRATA 2) in ``P_s = P^{-1}``, as ``M >= 0``.
 
     .. math::
         -\begin{bmatrix} A P_s + P_s A^\top + \epsilon P_s & B & P_s C^\top \\

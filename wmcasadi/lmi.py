@@ -101,20 +101,54 @@ class SolveInfo:
         }
 
 
+#: Retries for an "inaccurate" end with the default settings, per solver. On the degenerate
+#: optima of these LMIs Clarabel's duality gap can stall near 1e-5 while the residuals are
+#: ~1e-13 and the dual residual ~1e-8 (seen on Algorithm 1's iterates). First retry without
+#: equilibration, then with the gap tolerance at 1e-5 and the residual tolerance at 1e-7.
+#: This only trades optimality digits: a certificate is accepted only by the independent
+#: eigenvalue check, whose margin (default 1e-7) does not depend on the solver's residuals.
+FALLBACK_OPTIONS: dict[str, tuple[dict[str, Any], ...]] = {
+    "CLARABEL": (
+        {"equilibrate_enable": False},
+        {"tol_gap_abs": 1e-5, "tol_gap_rel": 1e-5, "tol_feas": 1e-7},
+    ),
+}
+
+
 def solve(
     problem: cp.Problem,
     *,
     solver: str = "CLARABEL",
     solver_options: Mapping[str, Any] | None = None,
 ) -> SolveInfo:
-    """Solve ``problem`` and return its :class:`SolveInfo`; never raises on solver failure."""
+    """Solve ``problem`` and return its :class:`SolveInfo`; never raises on solver failure.
+
+    With no ``solver_options``, an ``optimal_inaccurate`` end is retried with the settings of
+    :data:`FALLBACK_OPTIONS` (the status must then be ``optimal`` in its own right).
+    """
+    tries = [dict(solver_options or {})]
+    if solver_options is None:
+        tries += [dict(o) for o in FALLBACK_OPTIONS.get(solver.upper(), ())]
+    compile_time = solve_time = 0.0
+    info: SolveInfo | None = None
+    for opts in tries:
+        info = _solve_once(problem, solver, opts)
+        compile_time += info.compile_time
+        solve_time += info.solve_time
+        if info.status != cp.OPTIMAL_INACCURATE:
+            break
+    assert info is not None
+    return SolveInfo(info.status, solver, compile_time, solve_time, info.iterations, info.message)
+
+
+def _solve_once(problem: cp.Problem, solver: str, opts: dict[str, Any]) -> SolveInfo:
     t0 = time.perf_counter()
     message = ""
     try:
         with warnings.catch_warnings():
             # cvxpy warns on inaccurate solutions; the status says it and is acted on
             warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-            problem.solve(solver=solver, **dict(solver_options or {}))
+            problem.solve(solver=solver, **opts)
         status = str(problem.status)
     except cp.error.SolverError as exc:
         status, message = "solver_error", str(exc)
@@ -127,7 +161,7 @@ def solve(
         compile_time=max(wall - solve_time, 0.0),
         solve_time=solve_time,
         iterations=None if stats is None else stats.num_iters,
-        message=message,
+        message=message + (f" (options {opts})" if opts else ""),
     )
 
 

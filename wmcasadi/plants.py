@@ -82,8 +82,10 @@ def three_state_example() -> Plant:
     """A 3-state plant with three scheduling parameters, unstable in open loop.
 
     ``x1' = x2``, ``x2' = x1 - 0.5 x2 + 0.5 sin(x1) - 0.1 x1^3 + x3 + u``,
-    ``x3' = -x3 + 0.5 tanh(x2)``, ``y = x1 + u``.  A_x depends on cos(x1), x1^2 (needs a
-    finite box on x1) and tanh(x2)^2.
+    ``x3' = -x3 + 0.5 tanh(x2)``, ``y = 3 x1 + 2 x2 + u``.  A_x depends on cos(x1), x1^2
+    (needs a finite box on x1) and tanh(x2)^2. The output weights make the zero dynamics
+    ``A_x - B D^{-1} C`` Hurwitz at every vertex of ``|x1| <= 2``, which the detection
+    certificate needs whatever K, L, G are (``docs/codesign.md``).
     """
     x = ca.SX.sym("x", 3)
     f = ca.vertcat(
@@ -95,7 +97,7 @@ def three_state_example() -> Plant:
         x,
         f,
         B=[[0.0], [1.0], [0.0]],
-        C=[[1.0, 0.0, 0.0]],
+        C=[[3.0, 2.0, 0.0]],
         D=[[1.0]],
         name="three_state_example",
     )
