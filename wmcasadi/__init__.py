@@ -9,9 +9,21 @@ from __future__ import annotations
 
 from . import plants as plants
 from ._result import SimulationResult as SimulationResult
+from .analysis import contraction_rates as contraction_rates
+from .analysis import detection_gain as detection_gain
+from .analysis import lower_incremental_gain as lower_incremental_gain
+from .analysis import performance_gain as performance_gain
+from .analysis import upper_incremental_gain as upper_incremental_gain
 from .attacks import Attack as Attack
 from .attacks import NoAttack as NoAttack
 from .attacks import ReplayAttack as ReplayAttack
+from .certificates import GainCertificate as GainCertificate
+from .certificates import RateCertificate as RateCertificate
+from .design import codesign as codesign
+from .design import design_watermark_gain as design_watermark_gain
+from .design import initial_design as initial_design
+from .design_result import DesignResult as DesignResult
+from .design_result import IterationRecord as IterationRecord
 from .detector import ResidualEnergyDetector as ResidualEnergyDetector
 from .exceptions import CertificateError as CertificateError
 from .exceptions import DimensionError as DimensionError
@@ -37,6 +49,8 @@ from .thresholds import TheoreticalThreshold as TheoreticalThreshold
 from .thresholds import empirical_threshold as empirical_threshold
 from .thresholds import observer_error_bound as observer_error_bound
 from .thresholds import theoretical_threshold as theoretical_threshold
+from .tradeoff import TradeoffResult as TradeoffResult
+from .tradeoff import tradeoff as tradeoff
 from .watermarks import BernoulliWatermark as BernoulliWatermark
 from .watermarks import ChaoticWatermark as ChaoticWatermark
 from .watermarks import DynamicWatermark as DynamicWatermark

@@ -10,7 +10,11 @@ from collections.abc import Sequence
 __all__ = ["main"]
 
 #: Subcommand modules; each defines ``add_parser(subparsers)`` which sets ``func``.
-COMMAND_MODULES: tuple[str, ...] = ("wmcasadi._cli_analyze",)
+COMMAND_MODULES: tuple[str, ...] = (
+    "wmcasadi._cli_analyze",
+    "wmcasadi._cli_design",
+    "wmcasadi._cli_simulate",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -504,7 +504,7 @@ def _iterate(
                 message = f"stopped at iteration {i}: the iterate failed the independent check"
                 break
             beta_prev, beta_new = state[3], new[3]
-            if beta_new < beta_prev - 1e-9 * max(1.0, abs(beta_prev)):
+            if beta_new < beta_prev:
                 # the previous iterate is feasible, so a drop is solver inaccuracy: stop there
                 message = (
                     f"converged at iteration {i - 1}: the next solve returned a beta "

@@ -5,5 +5,8 @@ Every function takes a result and ``ax=None`` and returns ``(fig, axes)``.
 
 from __future__ import annotations
 
+from .design import plot_beta_history as plot_beta_history
+from .design import plot_tradeoff as plot_tradeoff
 from .simulation import plot_detector as plot_detector
 from .simulation import plot_states as plot_states
+from .simulation import save_simulation_figures as save_simulation_figures

@@ -1,0 +1,212 @@
+"""Design algorithms, re-verified here with eigenvalue checks written independently of wmcasadi."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import wmcasadi as wm
+import wmcasadi.design as design_mod
+from wmcasadi.cli import main
+from wmcasadi.paper import PAPER_INITIAL_GAINS
+
+INF4 = np.full(4, np.inf)
+
+
+@pytest.fixture(scope="module")
+def robot_poly():
+    return wm.JacobianPolytope.from_box(wm.plants.single_link_robot(), -INF4, INF4)
+
+
+@pytest.fixture(scope="module")
+def three_poly():
+    return wm.JacobianPolytope.from_box(
+        wm.plants.three_state_example(), [-2.0, -np.inf, -np.inf], [2.0, np.inf, np.inf]
+    )
+
+
+def _sym_max(M):
+    return np.linalg.eigvalsh(0.5 * (M + M.T)).max()
+
+
+def _independent_check(poly, d, rng, n_fresh=300):
+    """Original conditions, written out here: Prop. 3 >= 0, Prop. 4 <= 0, obsv2, ctrl2."""
+    plant = poly.plant
+    B, C, D = plant.B, plant.C, plant.D
+    K, L, G = d.K, d.L, d.G
+    m = B.shape[1]
+    Q, R = d.matrices["Q"], d.matrices["R"]
+    assert np.linalg.eigvalsh(Q).max() < 0 and np.linalg.eigvalsh(R).min() > 0
+    fresh = plant.jacobians(poly.sample_states(n_fresh, rng))
+    for A in list(poly.vertices) + list(fresh):
+        # Proposition 3 on the observer under replay
+        Ab = A - B @ K - L @ (C - D @ K)
+        Bb, Cb, Db = (B - L @ D) @ G, C - D @ K, D @ G
+        M3 = np.block(
+            [
+                [Ab.T @ Q + Q @ Ab + Cb.T @ Cb, Q @ Bb + Cb.T @ Db],
+                [(Q @ Bb + Cb.T @ Db).T, Db.T @ Db - d.beta * np.eye(m)],
+            ]
+        )
+        assert -_sym_max(-M3) >= 0, "Proposition 3 violated"
+        # Proposition 4 (performance output per the design's reading)
+        Ac = A - B @ K
+        Co, Do = (C - D @ K, D @ G) if d.output == "paper" else (C, np.zeros_like(D @ G))
+        if "P" in d.matrices:
+            P = d.matrices["P"]
+            assert np.linalg.eigvalsh(P).min() > 0
+            M4 = np.block(
+                [
+                    [Ac.T @ P + P @ Ac + d.eps2 * P + Co.T @ Co, P @ B @ G + Co.T @ Do],
+                    [(P @ B @ G + Co.T @ Do).T, Do.T @ Do - d.alpha * np.eye(m)],
+                ]
+            )
+            ctrl = Ac.T @ P + P @ Ac + d.eps2 * P
+        else:
+            Ps = d.matrices["P_s"]
+            p = C.shape[0]
+            M4 = np.block(
+                [
+                    [Ac @ Ps + Ps @ Ac.T + d.eps2 * Ps, B @ G, Ps @ Co.T],
+                    [(B @ G).T, -d.alpha * np.eye(m), Do.T],
+                    [Co @ Ps, Do, -np.eye(p)],
+                ]
+            )
+            ctrl = Ac @ Ps + Ps @ Ac.T + d.eps2 * Ps
+        assert _sym_max(M4) <= 0, "Proposition 4 violated"
+        assert _sym_max(ctrl) < 0, "Lemma 3 (ctrl2) violated"
+        Ao = A - L @ C
+        assert _sym_max(Ao.T @ R + R @ Ao + d.eps1 * R) < 0, "Lemma 3 (obsv2) violated"
+
+
+def _monotone(d):
+    b = d.beta_history
+    assert len(b) >= 2
+    assert np.all(np.diff(b) >= 0), b
+
+
+@pytest.mark.parametrize("alpha", [4.0, 1.0])
+def test_codesign_robot_reaches_the_feedthrough_cap(robot_poly, alpha, rng):
+    d = wm.codesign(robot_poly, alpha=alpha, progress=False)
+    assert d.success and d.method == "codesign"
+    assert d.beta / alpha >= 0.99
+    assert d.beta <= float(d.G[0, 0] ** 2) + 1e-9  # beta <= lambda_min(G'D'DG), D = 1
+    _monotone(d)
+    _independent_check(robot_poly, d, rng)
+
+
+def test_codesign_three_state_plant(three_poly, rng):
+    d = wm.codesign(three_poly, alpha=4.0, progress=False)
+    assert d.success and d.beta / 4.0 >= 0.99
+    _monotone(d)
+    _independent_check(three_poly, d, rng)
+
+
+def test_codesign_physical_reading_with_gain_bound(robot_poly, rng):
+    free = wm.codesign(robot_poly, alpha=4.0, output="physical", iterations=8, progress=False)
+    bounded = wm.codesign(
+        robot_poly, alpha=4.0, output="physical", iterations=8, K_max=25.0, progress=False
+    )
+    for d in (free, bounded):
+        assert d.success and d.output == "physical"
+        _monotone(d)
+        _independent_check(robot_poly, d, rng, n_fresh=100)
+    # alpha no longer caps G through the feedthrough: beta exceeds alpha
+    assert free.beta > 4.0
+    assert np.linalg.norm(bounded.K) <= 25.0 + 1e-6
+
+
+def test_algorithm1_from_paper_initial_gains(robot_poly, rng):
+    g = PAPER_INITIAL_GAINS
+    d = wm.design_watermark_gain(robot_poly, g.K, g.L, alpha=4.0, progress=False)
+    assert d.success and d.method == "design_watermark_gain"
+    np.testing.assert_array_equal(d.K, g.K)
+    _monotone(d)
+    assert d.beta_history[-1] > d.beta_history[0]
+    _independent_check(robot_poly, d, rng, n_fresh=100)
+
+
+def test_initial_design_scales_G_down(robot_poly, rng):
+    d = wm.initial_design(robot_poly, alpha=0.5, G=1.0)
+    assert d.success and "scaled" in d.message
+    assert float(d.G[0, 0]) ** 2 <= 0.5  # alpha >= lambda_max(G'D'DG) is necessary
+    _independent_check(robot_poly, d, rng, n_fresh=100)
+
+
+def test_infeasible_requests_raise():
+    x_unstable = wm.plants.linear_plant(
+        [[1.0, 0.0], [0.0, -1.0]], [[0.0], [0.0]], [[1.0, 0.0]], [[1.0]]
+    )
+    poly = wm.JacobianPolytope.from_box(x_unstable, [-np.inf] * 2, [np.inf] * 2)
+    with pytest.raises(wm.InfeasibleDesignError, match="stabilisable"):
+        wm.codesign(poly, alpha=4.0, progress=False)
+    robot = wm.JacobianPolytope.from_box(wm.plants.single_link_robot(), -INF4, INF4)
+    for bad in (0.0, -1.0):
+        with pytest.raises(wm.InvalidInputError, match="alpha"):
+            wm.codesign(robot, alpha=bad, progress=False)
+    with pytest.raises(wm.InvalidInputError, match="output"):
+        wm.codesign(robot, alpha=1.0, output="other", progress=False)
+
+
+def test_interrupt_returns_best_verified_design(robot_poly, monkeypatch):
+    calls = {"n": 0}
+    real = design_mod.solve
+
+    def interrupting(problem, **kw):
+        calls["n"] += 1
+        if calls["n"] > 6:  # after the start and a couple of iterations
+            raise KeyboardInterrupt
+        return real(problem, **kw)
+
+    monkeypatch.setattr(design_mod, "solve", interrupting)
+    d = wm.codesign(robot_poly, alpha=4.0, progress=False)
+    assert "interrupted" in d.message and d.success
+    assert len(d.history) >= 1
+
+
+def test_save_load_round_trip_and_tamper(robot_poly, tmp_path):
+    d = wm.codesign(robot_poly, alpha=1.0, iterations=3, progress=False)
+    path = d.save(tmp_path / "d.json")
+    e = wm.DesignResult.load(path)
+    for a, b in ((d.K, e.K), (d.L, e.L), (d.G, e.G), (d.beta_history, e.beta_history)):
+        assert np.array_equal(a, b)
+    for k in d.matrices:
+        assert np.array_equal(d.matrices[k], e.matrices[k])
+    assert e.beta == d.beta and e.to_dict() == d.to_dict()
+    e.save(tmp_path / "e.json")
+    assert (tmp_path / "e.json").read_bytes() == path.read_bytes()
+    # the simulator's gain loader reads design files
+    assert np.array_equal(wm.Gains.load(path).K, d.K)
+    doc = json.loads(path.read_text())
+    doc["design"]["beta"] = doc["design"]["beta"] * 2
+    (tmp_path / "t.json").write_text(json.dumps(doc))
+    with pytest.raises(wm.FileFormatError, match="checksum"):
+        wm.DesignResult.load(tmp_path / "t.json")
+    (tmp_path / "m.json").write_text(path.read_text()[:-50])
+    with pytest.raises(wm.FileFormatError, match="cannot read"):
+        wm.DesignResult.load(tmp_path / "m.json")
+    (tmp_path / "o.json").write_text(json.dumps({"format": "other"}))
+    with pytest.raises(wm.FileFormatError, match="not a wmcasadi design"):
+        wm.DesignResult.load(tmp_path / "o.json")
+
+
+def test_tradeoff_and_plots(robot_poly):
+    t = wm.tradeoff(robot_poly, [0.5, 2.0], iterations=5)
+    assert np.all(np.isfinite(t.betas)) and t.betas[1] > t.betas[0]
+    assert np.all(t.betas <= t.alphas + 1e-9)
+    fig, ax = t.plot()
+    assert ax.get_xlabel().startswith(r"$\alpha$")
+    fig, ax = t.designs[0].plot()
+    assert len(ax.lines[0].get_xdata()) == len(t.designs[0].history)
+    assert "alpha" in t.summary()
+
+
+def test_cli_design_writes_file(tmp_path, capsys):
+    out = tmp_path / "design.json"
+    assert main(["design", "--alpha", "4", "--iterations", "5", "--out", str(out), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "verification passed" in text and "beta/alpha" in text
+    d = wm.DesignResult.load(out)
+    assert d.beta / d.alpha >= 0.99

@@ -1,0 +1,50 @@
+"""Design plots: beta_i against the iteration (paper Fig. 3) and the beta-alpha trade-off."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.ticker import MaxNLocator
+
+if TYPE_CHECKING:
+    from ..design_result import DesignResult
+    from ..tradeoff import TradeoffResult
+
+__all__ = ["plot_beta_history", "plot_tradeoff"]
+
+
+def _axes(ax: Any) -> tuple[Any, Any]:
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        return fig, ax
+    return ax.figure, ax
+
+
+def plot_beta_history(design: DesignResult, *, ax: Any = None) -> tuple[Any, Any]:
+    """beta_i of the accepted iterates, with the bound alpha (the paper's Fig. 3)."""
+    fig, ax = _axes(ax)
+    it = [h.iteration for h in design.history]
+    ax.plot(it, design.beta_history, "o-", label=r"certified $\beta_i$")
+    ax.axhline(design.alpha, color="k", ls="--", lw=0.8, label=rf"$\alpha$ = {design.alpha:g}")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("iteration $i$")
+    ax.set_ylabel(r"$\beta_i$ (energy gain)")
+    ax.set_title(f"{design.method}: {design.output} output")
+    ax.legend()
+    ax.grid(True, alpha=0.3)
+    return fig, ax
+
+
+def plot_tradeoff(result: TradeoffResult, *, ax: Any = None) -> tuple[Any, Any]:
+    """Certified beta against alpha, with the line beta = alpha (the feedthrough cap)."""
+    fig, ax = _axes(ax)
+    ax.plot(result.alphas, result.betas, "o-", label=r"certified $\beta$ (co-design)")
+    a = np.linspace(0, float(np.nanmax(result.alphas)), 50)
+    ax.plot(a, a, "k--", lw=0.8, label=r"$\beta = \alpha$")
+    ax.set_xlabel(r"$\alpha$ (performance loss bound)")
+    ax.set_ylabel(r"$\beta$ (detection index)")
+    ax.legend()
+    ax.grid(True, alpha=0.3)
+    return fig, ax
