@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import matplotlib.pyplot as plt
@@ -12,7 +13,7 @@ import numpy as np
 if TYPE_CHECKING:
     from .._result import SimulationResult
 
-__all__ = ["plot_detector", "plot_states"]
+__all__ = ["plot_detector", "plot_states", "save_simulation_figures"]
 
 
 def _as_list(results: Any) -> list[SimulationResult]:
@@ -122,3 +123,22 @@ def plot_states(
     axes[-1].set_xlabel("t [s]")
     axes[0].legend(fontsize=7, loc="upper left")
     return fig, axes
+
+
+def save_simulation_figures(result: SimulationResult, directory: str | Path) -> list[Path]:
+    """Write ``detector.png`` (Fig. 4/6 style) and ``states.png`` (Fig. 5/7) to ``directory``.
+
+    Returns the paths written; the figures are closed.
+    """
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, (fig, _) in (
+        ("detector.png", plot_detector(result)),
+        ("states.png", plot_states(result)),
+    ):
+        path = out / name
+        fig.savefig(path, dpi=150, bbox_inches="tight")
+        plt.close(fig)
+        paths.append(path)
+    return paths

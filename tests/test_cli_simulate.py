@@ -1,0 +1,66 @@
+"""``wmcasadi simulate``: JSON keys and values of the paper's robot scenario, figures."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from wmcasadi.cli import main
+
+
+def _run(capsys, *args: str) -> dict:
+    assert main(["simulate", "--json", *args]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_json_chaotic_alarms_none_does_not(capsys):
+    chaotic = _run(capsys, "--watermark", "chaotic", "--gains", "paper-opt", "--seed", "0")
+    for key in (
+        "first_alarm",
+        "attack_start",
+        "threshold",
+        "max_g_before",
+        "max_g_after",
+        "D",
+        "left_box",
+    ):
+        assert key in chaotic
+    assert chaotic["attack_start"] == 70.0
+    assert 70.0 <= chaotic["first_alarm"] < 100.0
+    assert chaotic["max_g_after"] > chaotic["threshold"] > chaotic["max_g_before"]
+    assert chaotic["D"] == pytest.approx(chaotic["max_g_after"] / chaotic["max_g_before"])
+    assert chaotic["left_box"] is False
+    none = _run(capsys, "--watermark", "none", "--gains", "paper-opt", "--seed", "0")
+    assert none["first_alarm"] is None and none["max_g_after"] < none["threshold"]
+
+
+def test_gains_file_and_figures(capsys, tmp_path):
+    from wmcasadi.paper import paper_gains
+
+    path = tmp_path / "design.json"
+    path.write_text(json.dumps({"gains": paper_gains("paper-initial").to_dict()}))
+    out = _run(
+        capsys,
+        "--watermark",
+        "bernoulli",
+        "--gains",
+        str(path),
+        "--t-final",
+        "20",
+        "--attack-start",
+        "12",
+        "--out",
+        str(tmp_path / "figs"),
+    )
+    assert out["gains"] == "paper-initial"
+    assert (tmp_path / "figs" / "detector.png").stat().st_size > 0
+    assert (tmp_path / "figs" / "states.png").stat().st_size > 0
+    assert (tmp_path / "figs" / "result.npz").exists()
+
+
+def test_bad_setting_is_refused(capsys):
+    from wmcasadi.exceptions import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match="not before the end"):
+        main(["simulate", "--attack-start", "120"])

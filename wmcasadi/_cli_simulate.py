@@ -1,0 +1,159 @@
+"""``wmcasadi simulate``: the paper's robot replay scenario (Section VII) on CVODES.
+
+Attack at 70 s, window sigma = 2 s, uniform noise bounds 0.05, horizon 100 s, threshold of
+Theorem 1 from the Lemma 3 certificate of ``wmcasadi.analysis.contraction_rates`` on the
+robot's Jacobian polytope (all state bounds infinite: A_x depends on sin x1 only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .analysis import contraction_rates
+from .attacks import ReplayAttack
+from .detector import ResidualEnergyDetector
+from .exceptions import CertificateError
+from .gains import Gains
+from .noise import UniformNoise
+from .paper import paper_gains
+from .plants import single_link_robot
+from .polytope import JacobianPolytope
+from .simulate import Scenario, simulate
+from .thresholds import TheoreticalThreshold, theoretical_threshold
+from .watermarks import (
+    BernoulliWatermark,
+    ChaoticWatermark,
+    GaussianWatermark,
+    NoWatermark,
+    Watermark,
+)
+
+__all__ = ["add_parser", "robot_threshold"]
+
+WATERMARKS = ("chaotic", "bernoulli", "gaussian", "none")
+
+
+def add_parser(sub: Any) -> None:
+    """Register the ``simulate`` subcommand."""
+    p = sub.add_parser(
+        "simulate",
+        help="closed-loop replay-attack run of the paper's robot (Figs. 4-7)",
+        description="Simulate the robot with observer, watermark, replay attack and the "
+        "residual-energy detector on CVODES; threshold from Theorem 1 unless given.",
+    )
+    p.add_argument("--watermark", choices=WATERMARKS, default="chaotic")
+    p.add_argument(
+        "--gains",
+        default="paper-opt",
+        help="paper-initial, paper-opt (default) or a JSON file (Gains.save or a design)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="noise/watermark seed (default 0)")
+    p.add_argument("--out", type=Path, default=None, help="directory for figures and the result")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--t-final", type=float, default=100.0, help="horizon in s (default 100)")
+    p.add_argument("--attack-start", type=float, default=70.0, help="replay start (default 70)")
+    p.add_argument("--attack-input", type=float, default=0.0, help="offset added to u^a")
+    p.add_argument("--window", type=float, default=2.0, help="detector window sigma (default 2)")
+    p.add_argument("--noise", type=float, default=0.05, help="noise bound per component")
+    p.add_argument("--dt", type=float, default=0.01, help="sample step (default 0.01)")
+    p.add_argument("--threshold", type=float, default=None, help="override the threshold")
+    p.add_argument("--rtol", type=float, default=1e-6)
+    p.add_argument("--atol", type=float, default=1e-8)
+    p.set_defaults(func=run)
+
+
+def _gains(spec: str) -> Gains:
+    if spec in ("paper-initial", "paper-opt"):
+        return paper_gains(spec)
+    return Gains.load(spec)
+
+
+def _watermark(name: str) -> Watermark:
+    if name == "chaotic":
+        return ChaoticWatermark.rossler_prototype4()
+    if name == "bernoulli":
+        return BernoulliWatermark(period=0.1)
+    if name == "gaussian":
+        return GaussianWatermark()
+    return NoWatermark()
+
+
+def robot_threshold(gains: Gains, noise: UniformNoise) -> TheoreticalThreshold:
+    """Theorem 1 threshold of the robot for ``gains`` (Lemma 3 certificate of L)."""
+    plant = single_link_robot()
+    poly = JacobianPolytope.from_box(plant, -np.inf, np.inf)
+    cert = contraction_rates(poly, L=gains.L)
+    if not cert.success or cert.R is None or cert.eps1 is None:
+        raise CertificateError(f"no Lemma 3 certificate for L: {cert.message}")
+    w_bar, v_bar = noise.euclidean_bounds(plant.n_states, plant.n_outputs)
+    return theoretical_threshold(plant.C, gains.L, cert.R, cert.eps1, w_bar, v_bar)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``wmcasadi simulate``."""
+    plant = single_link_robot()
+    gains = _gains(args.gains)
+    noise = UniformNoise(args.noise, args.noise)
+    theory = robot_threshold(gains, noise) if args.noise > 0 else None
+    threshold: float | None = args.threshold
+    if threshold is None and theory is not None:
+        threshold = theory.threshold
+    scenario = Scenario(
+        plant,
+        gains,
+        t_final=args.t_final,
+        dt=args.dt,
+        watermark=_watermark(args.watermark),
+        attack=ReplayAttack(args.attack_start, input_offset=args.attack_input),
+        detector=ResidualEnergyDetector(window=args.window, threshold=threshold),
+        noise=noise,
+        rtol=args.rtol,
+        atol=args.atol,
+    )
+    tic = time.perf_counter()
+    res = simulate(scenario, seed=args.seed)
+    wall = time.perf_counter() - tic
+    T = args.attack_start
+    before = res.max_g(20.0, T - 1.0)
+    after = res.max_g(T, args.t_final)
+    summary: dict[str, Any] = {
+        "watermark": args.watermark,
+        "gains": gains.name,
+        "seed": args.seed,
+        "first_alarm": res.first_alarm,
+        "detection_delay": res.detection_delay,
+        "false_alarm": res.false_alarm,
+        "attack_start": res.attack_start,
+        "threshold": threshold,
+        "threshold_source": "argument" if args.threshold is not None else "theorem1",
+        "xtilde_bar": None if theory is None else theory.xtilde_bar,
+        "eps1": None if theory is None else theory.eps1,
+        "max_g_before": before,
+        "max_g_after": after,
+        "D": after / before if before > 0 else None,
+        "left_box": res.left_box,
+        "watermark_power": res.watermark_power,
+        "wall_time_s": wall,
+    }
+    if args.out is not None:
+        from .plotting.simulation import save_simulation_figures  # matplotlib only if asked
+
+        save_simulation_figures(res, args.out)
+        res.save(args.out / "result.npz")
+        summary["out"] = str(args.out)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(res.summary())
+        print(
+            f"threshold {threshold}, max g on [20, {T - 1:g}] = {before:.4g}, "
+            f"on [{T:g}, {args.t_final:g}] = {after:.4g}, D = {summary['D']}; "
+            f"wall time {wall:.2f} s"
+        )
+    return 0
