@@ -92,8 +92,7 @@ def test_cos_on_minus_one_two_is_not_corner_values():
 
 
 def test_endpoints_are_rounded_outward():
-    mpmath.mp.dps = 40
-    try:
+    with mpmath.workdps(40):
         for expr, point, exact in [
             (ca.exp(x), 1.0, mpmath.e),
             (ca.sin(x), 1.0, mpmath.sin(1)),
@@ -108,8 +107,6 @@ def test_endpoints_are_rounded_outward():
             lo, hi = enclose(expr, X, [point, 0, 0], [point, 0, 0])
             assert mpmath.mpf(lo) <= exact <= mpmath.mpf(hi)
             assert 0 < hi - lo <= 4 * np.spacing(abs(float(exact)))
-    finally:
-        mpmath.mp.dps = 15
 
 
 def test_overflowing_bound_stays_sound():

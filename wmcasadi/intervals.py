@@ -51,6 +51,8 @@ class _DomainError(Exception):
 def as_box(lower: Any, upper: Any, size: int) -> tuple[FloatArray, FloatArray]:
     """Validate a state box ``lower <= x <= upper`` of ``size`` states; bounds may be infinite.
 
+    A scalar bound applies to every state.
+
     Raises
     ------
     DimensionError
@@ -58,8 +60,12 @@ def as_box(lower: Any, upper: Any, size: int) -> tuple[FloatArray, FloatArray]:
     InvalidInputError
         On NaN, ``lower > upper``, ``lower = +inf`` or ``upper = -inf``.
     """
-    lo = as_vector("lower", lower, size, allow_inf=True)
-    hi = as_vector("upper", upper, size, allow_inf=True)
+    lo = as_vector(
+        "lower", np.full(size, lower) if np.ndim(lower) == 0 else lower, size, allow_inf=True
+    )
+    hi = as_vector(
+        "upper", np.full(size, upper) if np.ndim(upper) == 0 else upper, size, allow_inf=True
+    )
     for i in range(size):
         if lo[i] > hi[i] or lo[i] == np.inf or hi[i] == -np.inf:
             raise InvalidInputError(

@@ -181,7 +181,7 @@ class JacobianPolytope:
         if not isinstance(plant, Plant):
             raise InvalidInputError(f"plant must be a wmcasadi.Plant; got {type(plant).__name__}")
         n = plant.n_states
-        lo, hi = as_box(_broadcast(lower, n), _broadcast(upper, n), n)
+        lo, hi = as_box(lower, upper, n)
         n_samples = _positive_int("n_samples", n_samples)
         max_vertices = _positive_int("max_vertices", max_vertices)
         warn_vertices = _positive_int("warn_vertices", warn_vertices)
@@ -235,6 +235,16 @@ class JacobianPolytope:
             A finite matrix, e.g. ``plant.jacobian(x)``.
         tol : float, optional
             Entry-wise tolerance, relative to ``max(1, max|A|)`` (default 1e-9).
+
+        Returns
+        -------
+        bool
+            True if some convex combination of the vertices matches ``A`` within ``tol``.
+
+        Raises
+        ------
+        DimensionError
+            If ``A`` is not ``(n, n)``.
         """
         n = self.plant.n_states
         a = as_matrix("A", A, (n, n)).reshape(-1)
@@ -269,6 +279,18 @@ class JacobianPolytope:
         probability 1/2 each, on a wide (``WIDE_RANGE = 1e3``) or a narrow
         (``NARROW_RANGE = 10``) finite range, ``[-r, r]`` when both bounds are infinite and
         ``[lo, lo + 2r]`` or ``[hi - 2r, hi]`` when one is.
+
+        Parameters
+        ----------
+        n_samples : int
+            Number of states.
+        rng : numpy.random.Generator or int or None
+            Generator (or seed) of the draw.
+
+        Returns
+        -------
+        ndarray, shape (n_samples, n)
+            Finite states, e.g. for ``plant.jacobians`` in a sampled check of a certificate.
         """
         return sample_box(self.lower, self.upper, _positive_int("n_samples", n_samples), rng)
 
@@ -340,10 +362,6 @@ class JacobianPolytope:
 
 
 # ---------------------------------------------------------------------- helpers
-def _broadcast(bound: Any, n: int) -> Any:
-    return np.full(n, float(bound)) if np.ndim(bound) == 0 else bound
-
-
 def _positive_int(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise InvalidInputError(f"{name} must be a positive integer; got {value!r}")
