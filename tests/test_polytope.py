@@ -287,6 +287,11 @@ def test_bad_boxes(three_state, lower, upper, error, match):
 def test_bad_options(three_state, robot):
     with pytest.raises(wm.InvalidInputError, match="n_samples must be a positive integer"):
         wm.JacobianPolytope.from_box(robot, -INF, INF, n_samples=0)
+    poly = wm.JacobianPolytope.from_box(robot, -INF, INF, n_samples=50)
+    with pytest.raises(wm.InvalidInputError, match="tol must be finite and >= 0"):
+        poly.contains_jacobian(poly.A0, tol=-1.0)
+    with pytest.raises(wm.DimensionError, match=r"expected \(4, 4\) but got \(3, 3\)"):
+        poly.contains_jacobian(np.eye(3))
     with pytest.raises(wm.InvalidInputError, match="plant must be a wmcasadi.Plant"):
         wm.JacobianPolytope.from_box("robot", -INF, INF)  # type: ignore[arg-type]
 

@@ -19,7 +19,7 @@ from scipy.optimize import linprog
 
 from ._affine import Term, affine_decomposition
 from ._sampling import refine_range, sample_box, sampled_range
-from ._validation import FloatArray, as_matrix
+from ._validation import FloatArray, as_matrix, check_positive
 from .exceptions import InvalidInputError
 from .intervals import as_box
 from .plant import Plant
@@ -94,10 +94,12 @@ class JacobianPolytope:
     parameters : tuple of SchedulingParameter
         ``theta_k`` with their bounds and tightness report.
     vertices : tuple of ndarray, shape (n, n)
-        ``A0 + sum_k (lower_k or upper_k) A_k``; vertex ``v`` takes ``upper_k`` where bit
-        ``k`` of ``v`` (most significant first) is set.
-    n_samples, seed : int
-        Sampling used for the tightness report and the merging of proportional terms.
+        ``A0 + sum_k (lower_k or upper_k) A_k``, in ``itertools.product`` order over the
+        pairs ``(lower_k, upper_k)``: parameter 0 varies slowest.
+    n_samples : int
+        Number of states sampled for the tightness report.
+    seed : int or None
+        Seed of the sampling (tightness report and merging of proportional terms).
     """
 
     plant: Plant
@@ -198,7 +200,8 @@ class JacobianPolytope:
         if 2**k > warn_vertices:
             warnings.warn(
                 f"the Jacobian polytope of {plant.name} has {2**k} vertices ({k} parameters); "
-                "the vertex LMIs will be large",
+                "every LMI is imposed at each vertex; shrink the box so fewer terms vary, "
+                "or raise warn_vertices to silence this",
                 UserWarning,
                 stacklevel=2,
             )
@@ -245,10 +248,12 @@ class JacobianPolytope:
         ------
         DimensionError
             If ``A`` is not ``(n, n)``.
+        InvalidInputError
+            If ``A`` is not finite or ``tol`` is negative.
         """
         n = self.plant.n_states
         a = as_matrix("A", A, (n, n)).reshape(-1)
-        atol = float(tol) * max(1.0, float(np.abs(a).max()))
+        atol = check_positive("tol", tol, strict=False) * max(1.0, float(np.abs(a).max()))
         V = np.stack(self.vertices).reshape(self.n_vertices, -1).T  # (n*n, n_vertices)
         varies = np.ptp(V, axis=1) > 0
         if np.any(np.abs(V[~varies, 0] - a[~varies]) > atol):
