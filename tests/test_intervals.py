@@ -249,7 +249,8 @@ _bound = st.floats(-3, 3, allow_nan=False)
 def _boxes(draw):
     lower, upper = [], []
     for _ in range(3):
-        a, b = sorted((draw(_bound), draw(_bound)))
+        # + 0.0 turns -0.0 into 0.0, so that b - a is never the negative zero numpy refuses
+        a, b = sorted((draw(_bound) + 0.0, draw(_bound) + 0.0))
         if draw(st.integers(0, 9)) == 0:  # now and then an unbounded side
             a, b = (-INF, b) if draw(st.booleans()) else (a, INF)
         lower.append(a)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from ._validation import FloatArray
-from .lmi import Matrix, bmat, symmetrize
+from .lmi import Matrix, bmat, symmetrize, tr
 
 __all__ = [
     "upper_gain_condition",
@@ -44,10 +44,10 @@ def upper_gain_condition(
     ``diag(P^{-1}, I, I)`` after a Schur complement on its ``-I`` block (Appendix E).
     """
     m = B.shape[1]
-    M11 = A.T @ P + P @ A + eps * P + C.T @ C
-    M12 = P @ B + C.T @ D
-    M22 = D.T @ D - gamma * np.eye(m)
-    return symmetrize(-bmat([[M11, M12], [M12.T, M22]]))
+    M11 = tr(A) @ P + P @ A + eps * P + tr(C) @ C
+    M12 = P @ B + tr(C) @ D
+    M22 = tr(D) @ D - gamma * np.eye(m)
+    return symmetrize(-bmat([[M11, M12], [tr(M12), M22]]))
 
 
 def performance_condition_dual(
@@ -63,11 +63,11 @@ def performance_condition_dual(
     products ``APs = A P_s`` and ``CPs = C P_s``. With ``Y = K P_s``: ``APs = A_x P_s - B Y``
     and, for the paper's output, ``CPs = C P_s - D Y``: linear in ``(P_s, Y, G)``.
     """
-    m, p = B.shape[1], CPs.shape[0]
+    m, p = B.shape[-1], CPs.shape[-2]
     M = bmat(
         [
-            [APs + APs.T + eps * Ps, B, CPs.T],
-            [B.T, -alpha * np.eye(m), D.T],
+            [APs + tr(APs) + eps * Ps, B, tr(CPs)],
+            [tr(B), -alpha * np.eye(m), tr(D)],
             [CPs, D, -np.eye(p)],
         ]
     )
@@ -84,16 +84,16 @@ def lower_gain_condition(
         \star & D^\top D - \gamma I \end{bmatrix} \succeq 0
     """
     m = B.shape[1]
-    M11 = A.T @ Q + Q @ A + C.T @ C
-    M12 = Q @ B + C.T @ D
-    M22 = D.T @ D - gamma * np.eye(m)
-    return symmetrize(bmat([[M11, M12], [M12.T, M22]]))
+    M11 = tr(A) @ Q + Q @ A + tr(C) @ C
+    M12 = Q @ B + tr(C) @ D
+    M22 = tr(D) @ D - gamma * np.eye(m)
+    return symmetrize(bmat([[M11, M12], [tr(M12), M22]]))
 
 
 def rate_condition(A: FloatArray, X: Matrix, eps: Any, *, dual: bool = False) -> Matrix:
     r"""Lemma 3 as ``M >= 0``: ``-(A^T X + X A + eps X)`` (eq. obsv2, ``A = A_x - L C``)
     or, with ``dual=True``, ``-(A X + X A^T + eps X)`` (eq. ctrl2, ``A = A_x - B K``)."""
-    lyap = A @ X + X @ A.T if dual else A.T @ X + X @ A
+    lyap = A @ X + X @ tr(A) if dual else tr(A) @ X + X @ A
     return symmetrize(-(lyap + eps * X))
 
 

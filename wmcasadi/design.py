@@ -20,7 +20,13 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ._validation import FloatArray, as_matrix, check_positive
-from .analysis import CERTIFICATE_NORM_BOUND, _Setup, detection_gain, performance_gain
+from .analysis import (
+    _MARGIN_TRIES,
+    CERTIFICATE_NORM_BOUND,
+    _Setup,
+    detection_gain,
+    performance_gain,
+)
 from .conditions import detection_system, performance_condition_dual
 from .design_check import all_passed, verify_design, worst
 from .design_lmis import (
@@ -276,14 +282,15 @@ def design_watermark_gain(
     MG0, G0MG0 = cp.Parameter((m, m)), cp.Parameter((m, m), symmetric=True)
     Cb = C - D @ K_
     bound = cp.Parameter(pos=True, value=CERTIFICATE_NORM_BOUND)
-    cons = [-Q >> margin * np.eye(n), Ps >> margin * np.eye(n)]
+    mu = cp.Parameter(nonneg=True, value=margin)  # raised if an iterate fails its check
+    cons = [-Q >> mu * np.eye(n), Ps >> mu * np.eye(n)]
     # keep the certificates bounded: the optimum is often approached as ||Q|| grows, which
     # the solver reports as "inaccurate" (a restriction, so every certificate stays sound)
     cons += [-Q << bound * np.eye(n), Ps << bound * np.eye(n)]
     for A in s.vertices:
         Ab = detection_system(A, B, C, D, K_, L_, np.eye(m))[0]
-        M11 = Q @ Q0 + Q0 @ Q - Q0Q0 + he(Q @ Ab) + Cb.T @ Cb - margin * np.eye(n)
-        M22 = he(Gv.T @ MG0) - G0MG0 - beta * np.eye(m) - margin * np.eye(m)
+        M11 = Q @ Q0 + Q0 @ Q - Q0Q0 + he(Q @ Ab) + Cb.T @ Cb - mu * np.eye(n)
+        M22 = he(Gv.T @ MG0) - G0MG0 - beta * np.eye(m) - mu * np.eye(m)
         prop5 = cp.bmat(
             [
                 [M11, Cb.T @ D @ Gv, -Q],
@@ -297,7 +304,7 @@ def design_watermark_gain(
         Dcl = D @ Gv if output == "paper" else np.zeros((p, m))
         cons.append(
             performance_condition_dual(Ac @ Ps, B @ Gv, CPs, Dcl, Ps, alpha, eps)
-            >> margin * np.eye(n + m + p)
+            >> mu * np.eye(n + m + p)
         )
     G_prev = cp.Parameter((m, m))
     # proximal term: makes each optimum unique (the plain LMI optimum is degenerate and
@@ -316,7 +323,9 @@ def design_watermark_gain(
             "beta0 or start from another G_init, K, L"
         )
 
-    def check(Gx: FloatArray, Qx: FloatArray, Psx: FloatArray, bx: float) -> dict[str, Any]:
+    def check(
+        Gx: FloatArray, Qx: FloatArray, Psx: FloatArray, bx: float, mu_used: float = margin
+    ) -> dict[str, Any]:
         return verify_design(
             s,
             K=K_,
@@ -329,7 +338,7 @@ def design_watermark_gain(
             output=output,
             Q=Qx,
             R=R_obs,
-            margin=margin,
+            margin=mu_used,
             Ps=Psx,
         )
 
@@ -344,12 +353,13 @@ def design_watermark_gain(
         Q0.value, Q0Q0.value = Qc, symmetrize(Qc @ Qc)
         MG0.value, G0MG0.value = Mw @ Gc, symmetrize(Gc.T @ Mw @ Gc)
         G_prev.value = Gc
-        info = solve(problem, solver=solver, solver_options=solver_options)
-        if not info.optimal or beta.value is None:
-            return None
-        Gn, Qn, Psn = np.asarray(Gv.value), np.asarray(Q.value), np.asarray(Ps.value)
-        bn = float(beta.value)
-        return (Gn, Qn, Psn, bn, check(Gn, Qn, Psn, bn), K_, L_), info
+
+        def extract(mu_used: float) -> tuple[Any, ...]:
+            Gn, Qn, Psn = np.asarray(Gv.value), np.asarray(Q.value), np.asarray(Ps.value)
+            bn = float(np.asarray(beta.value))
+            return (Gn, Qn, Psn, bn, check(Gn, Qn, Psn, bn, mu_used), K_, L_)
+
+        return _solve_verified(problem, beta, mu, margin, extract, solver, solver_options)
 
     state: tuple[Any, ...] = (G_cur, Q_cur, Ps_cur, beta_cur, checks, K_, L_)
     state, history, message = _iterate(
@@ -471,6 +481,31 @@ def _ps_for(
             f"Proposition 4 became infeasible at the scaled G ({info.status})"
         )
     return np.asarray(Ps.value)
+
+
+def _solve_verified(
+    problem: cp.Problem,
+    beta: cp.Variable,
+    mu: cp.Parameter,
+    margin: float,
+    extract: Any,
+    solver: str,
+    solver_options: Mapping[str, Any] | None,
+) -> tuple[tuple[Any, ...], SolveInfo] | None:
+    """Solve one iterate; if its independent check fails (solver residuals of the size of
+    the margin on large certificates), re-solve with the margin raised 10x, then 100x."""
+    out: tuple[tuple[Any, ...], SolveInfo] | None = None
+    for factor in _MARGIN_TRIES:
+        mu.value = margin * factor
+        info = solve(problem, solver=solver, solver_options=solver_options)
+        if not info.optimal or beta.value is None:
+            break
+        new = extract(margin * factor)
+        out = (new, info)
+        if all_passed(new[4]):
+            break
+    mu.value = margin
+    return out
 
 
 def _iterate(
@@ -619,14 +654,13 @@ def codesign(
     lin_N3 = PlainLinearisation(p, n + m)
     q_min = cp.Parameter(pos=True, value=1.0)
     bound = cp.Parameter(pos=True, value=CERTIFICATE_NORM_BOUND)
-    cons = [P >> margin * np.eye(n), -Q >> margin * np.eye(n)]
+    mu = cp.Parameter(nonneg=True, value=margin)  # raised if an iterate fails its check
+    cons = [P >> mu * np.eye(n), -Q >> mu * np.eye(n)]
     cons += [P << bound * np.eye(n), -Q << bound * np.eye(n)]  # see design_watermark_gain
     for A in s.vertices:
-        cons.append(
-            performance_ccp(A, B, C, D, P, Y, alpha, eps, margin, split4, lin_T4, output) >> 0
-        )
-        cons.append(detection_ccp(A, B, C, D, Q, W, Y, beta, margin, split3, lin_S3, lin_N3) >> 0)
-        cons.append(observer_rate_lmi(A, C, Q, W, eps1_used, margin) >> 0)
+        cons.append(performance_ccp(A, B, C, D, P, Y, alpha, eps, mu, split4, lin_T4, output) >> 0)
+        cons.append(detection_ccp(A, B, C, D, Q, W, Y, beta, mu, split3, lin_S3, lin_N3) >> 0)
+        cons.append(observer_rate_lmi(A, C, Q, W, eps1_used, mu) >> 0)
     if K_max is not None:
         cons.append(cp.norm(K, "fro") <= K_max)
     if L_max is not None:
@@ -635,7 +669,13 @@ def codesign(
     C0 = np.hstack([C, np.zeros((p, m))])
 
     def check(
-        Kx: FloatArray, Lx: FloatArray, Gx: FloatArray, Px: FloatArray, Qx: FloatArray, bx: float
+        Kx: FloatArray,
+        Lx: FloatArray,
+        Gx: FloatArray,
+        Px: FloatArray,
+        Qx: FloatArray,
+        bx: float,
+        mu_used: float = margin,
     ) -> dict[str, Any]:
         return verify_design(
             s,
@@ -649,7 +689,7 @@ def codesign(
             output=output,
             Q=Qx,
             R=-Qx,
-            margin=margin,
+            margin=mu_used,
             P=Px,
         )
 
@@ -673,14 +713,15 @@ def codesign(
         lin_S3.set(X3, Y0, t3, +1.0)
         lin_N3.set(C0 + D @ Y0)
         q_min.value = float(np.linalg.eigvalsh(-Qc)[0])
-        info = solve(problem, solver=solver, solver_options=solver_options)
-        if not info.optimal or beta.value is None:
-            return None
-        Qn = np.asarray(Q.value)
-        Kn, Gn, Pn = np.asarray(K.value), np.asarray(Gv.value), np.asarray(P.value)
-        Ln = np.linalg.solve(Qn, np.asarray(W.value))
-        bn = float(beta.value)
-        return (Gn, Qn, Pn, bn, check(Kn, Ln, Gn, Pn, Qn, bn), Kn, Ln), info
+
+        def extract(mu_used: float) -> tuple[Any, ...]:
+            Qn = np.asarray(Q.value)
+            Kn, Gn, Pn = np.asarray(K.value), np.asarray(Gv.value), np.asarray(P.value)
+            Ln = np.linalg.solve(Qn, np.asarray(W.value))
+            bn = float(np.asarray(beta.value))
+            return (Gn, Qn, Pn, bn, check(Kn, Ln, Gn, Pn, Qn, bn, mu_used), Kn, Ln)
+
+        return _solve_verified(problem, beta, mu, margin, extract, solver, solver_options)
 
     state: tuple[Any, ...] = (G0, Q0, P0m, beta_start, checks, K0, L0)
     state, history, message = _iterate(

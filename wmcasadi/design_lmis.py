@@ -94,7 +94,7 @@ def performance_ccp(
     Y: Any,
     alpha: Any,
     eps: float,
-    margin: float,
+    margin: Any,
     split: SplitParams,
     lin_T: Linearisation,
     output: str,
@@ -133,7 +133,7 @@ def detection_ccp(
     W: Any,
     Y: Any,
     beta: Any,
-    margin: float,
+    margin: Any,
     split: SplitParams,
     lin_S: Linearisation,
     lin_N: PlainLinearisation,
@@ -173,7 +173,7 @@ class PlainLinearisation:
 
 
 def observer_rate_lmi(
-    A: FloatArray, C: FloatArray, Q: Any, W: Any, eps1: Any, margin: float
+    A: FloatArray, C: FloatArray, Q: Any, W: Any, eps1: Any, margin: Any
 ) -> Any:
     r"""Lemma 3 (eq. obsv2) with ``R = -Q`` and ``W = Q L``, as ``M >= 0``:
     ``He(Q A - W C) + eps1 Q >= margin I`` (linear in Q, W for a fixed rate)."""

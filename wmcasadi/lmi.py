@@ -47,15 +47,32 @@ LMIFunction = Callable[[FloatArray], Sequence[Matrix]]
 
 
 def bmat(blocks: Sequence[Sequence[Matrix]]) -> Matrix:
-    """Block matrix from numpy or cvxpy blocks (cvxpy if any block is an expression)."""
+    """Block matrix from numpy or cvxpy blocks (cvxpy if any block is an expression).
+
+    numpy blocks may carry leading batch axes (a stack of Jacobians): they broadcast, so one
+    call builds the condition at every vertex or sampled state.
+    """
     if any(isinstance(b, cp.Expression) for row in blocks for b in row):
         return cp.bmat([list(row) for row in blocks])
-    return np.block([[np.asarray(b, dtype=np.float64) for b in row] for row in blocks])
+    arrs = [[np.asarray(b, dtype=np.float64) for b in row] for row in blocks]
+    batch = np.broadcast_shapes(*(a.shape[:-2] for row in arrs for a in row))
+    rows = [
+        np.concatenate([np.broadcast_to(a, batch + a.shape[-2:]) for a in row], axis=-1)
+        for row in arrs
+    ]
+    return np.concatenate(rows, axis=-2)
+
+
+def tr(M: Matrix) -> Matrix:
+    """Transpose of the last two axes (numpy stacks) or of a cvxpy expression."""
+    if isinstance(M, cp.Expression):
+        return M.T
+    return np.swapaxes(M, -1, -2)
 
 
 def symmetrize(M: Matrix) -> Matrix:
     """``(M + M^T) / 2``: cvxpy's ``>>`` constrains only the symmetric part, say it explicitly."""
-    return 0.5 * (M + M.T)
+    return 0.5 * (M + tr(M))
 
 
 @dataclass(frozen=True)
@@ -231,6 +248,20 @@ def min_eig(M: FloatArray) -> float:
     return float(np.linalg.eigvalsh(0.5 * (M + M.T))[0])
 
 
+def _min_eigs(conditions: LMIFunction, As: FloatArray) -> FloatArray:
+    """``lambda_min`` of each condition at each Jacobian of the stack: shape (n_cond, N).
+
+    The conditions are evaluated once on the whole stack (they broadcast) and the
+    eigenvalues come from one batched ``eigvalsh`` per condition.
+    """
+    As = np.asarray(As, dtype=np.float64)
+    out = []
+    for M in conditions(As):
+        M = np.broadcast_to(np.asarray(M, dtype=np.float64), As.shape[:1] + np.shape(M)[-2:])
+        out.append(np.linalg.eigvalsh(0.5 * (M + np.swapaxes(M, -1, -2)))[:, 0])
+    return np.array(out)
+
+
 def verify(
     conditions: LMIFunction,
     vertices: Sequence[FloatArray] | FloatArray,
@@ -257,10 +288,9 @@ def verify(
     names : sequence of str
         Names of the conditions, for the record.
     """
-    V = np.array([[min_eig(M) for M in conditions(A)] for A in vertices]).T
+    V = _min_eigs(conditions, np.asarray(vertices))
     if len(sample_jacobians):
-        S = np.array([[min_eig(M) for M in conditions(A)] for A in sample_jacobians])
-        sample = S.min(axis=0)
+        sample = _min_eigs(conditions, sample_jacobians).min(axis=1)
     else:
         sample = np.full(V.shape[0], np.inf)
     const = {k: min_eig(M) for k, M in (constants or {}).items()}

@@ -71,7 +71,9 @@ def tradeoff(
     """
     a = np.array([check_positive("alphas[i]", v) for v in alphas], dtype=np.float64)
     codesign_options.setdefault("progress", False)
-    betas, designs, messages = [], [], []
+    betas: list[float] = []
+    designs: list[DesignResult | None] = []
+    messages: list[str] = []
     for alpha in a:
         try:
             d = codesign(poly, alpha=float(alpha), **codesign_options)
