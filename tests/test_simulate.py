@@ -305,8 +305,9 @@ def test_box_exit_warns(robot, opt_gains):
     with pytest.warns(UserWarning, match="left the certificate's state box"):
         res = wm.simulate(sc)
     assert res.left_box and res.box_exit_time is not None
-    inside = wm.simulate(dataclasses.replace(sc, box=([-np.inf] * 4, [np.inf] * 4)))
-    assert not inside.left_box
+    poly = wm.JacobianPolytope.from_box(robot, -np.inf, np.inf)  # a polytope works as box
+    inside = wm.simulate(dataclasses.replace(sc, box=poly))
+    assert not inside.left_box and inside.settings["box"][0] == [-np.inf] * 4
 
 
 def test_blowup_reports_time_and_state():

@@ -19,6 +19,8 @@ from .attacks import NoAttack as NoAttack
 from .attacks import ReplayAttack as ReplayAttack
 from .certificates import GainCertificate as GainCertificate
 from .certificates import RateCertificate as RateCertificate
+from .chaotic import ChaoticWatermark as ChaoticWatermark
+from .chaotic import WatermarkPower as WatermarkPower
 from .design import codesign as codesign
 from .design import design_watermark_gain as design_watermark_gain
 from .design import initial_design as initial_design
@@ -52,12 +54,10 @@ from .thresholds import theoretical_threshold as theoretical_threshold
 from .tradeoff import TradeoffResult as TradeoffResult
 from .tradeoff import tradeoff as tradeoff
 from .watermarks import BernoulliWatermark as BernoulliWatermark
-from .watermarks import ChaoticWatermark as ChaoticWatermark
 from .watermarks import DynamicWatermark as DynamicWatermark
 from .watermarks import GaussianWatermark as GaussianWatermark
 from .watermarks import NoWatermark as NoWatermark
 from .watermarks import SampledWatermark as SampledWatermark
 from .watermarks import Watermark as Watermark
-from .watermarks import WatermarkPower as WatermarkPower
 
 __version__ = "0.1.0"

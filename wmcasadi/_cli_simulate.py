@@ -17,6 +17,7 @@ import numpy as np
 
 from .analysis import contraction_rates
 from .attacks import ReplayAttack
+from .chaotic import ChaoticWatermark
 from .detector import ResidualEnergyDetector
 from .exceptions import CertificateError
 from .gains import Gains
@@ -26,13 +27,7 @@ from .plants import single_link_robot
 from .polytope import JacobianPolytope
 from .simulate import Scenario, simulate
 from .thresholds import TheoreticalThreshold, theoretical_threshold
-from .watermarks import (
-    BernoulliWatermark,
-    ChaoticWatermark,
-    GaussianWatermark,
-    NoWatermark,
-    Watermark,
-)
+from .watermarks import BernoulliWatermark, GaussianWatermark, NoWatermark, Watermark
 
 __all__ = ["add_parser", "robot_threshold"]
 
