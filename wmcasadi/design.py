@@ -129,7 +129,7 @@ def initial_design(
     s_opt = float(scale.value)
     K = np.asarray(Y.value) @ np.linalg.inv(np.asarray(Ps.value))
     G_used = G0 * s_opt if s_opt < 1.0 - 1e-6 else G0
-    note = f"G_init scaled by {s_opt:.4g} to meet alpha = {alpha:g}; " if s_opt < 1.0 - 1e-6 else ""
+    note = f"G_init scaled by {s_opt:.6g} to meet alpha = {alpha:g}; " if s_opt < 1.0 - 1e-6 else ""
 
     # Observer: Lemma 3 in (R, W = R L) for the rate eps1; smallest ||W|| keeps L moderate.
     R = cp.Variable((n, n), symmetric=True)
@@ -431,7 +431,7 @@ def _watermark_start(
         )
     sc = float(scale.value)
     G = G0 * sc if sc < 1 - 1e-6 else G0
-    note = f"G_init scaled by {sc:.4g} to meet alpha; " if sc < 1 - 1e-6 else ""
+    note = f"G_init scaled by {sc:.6g} to meet alpha; " if sc < 1 - 1e-6 else ""
     Ps_v = np.asarray(Ps.value)
     if sc < 1 - 1e-6:  # re-solve P_s at the chosen G so it is interior
         Ps_v = _ps_for(s, K, G, alpha, eps, output, margin, solver, solver_options)
