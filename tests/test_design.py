@@ -210,3 +210,17 @@ def test_cli_design_writes_file(tmp_path, capsys):
     assert "verification passed" in text and "beta/alpha" in text
     d = wm.DesignResult.load(out)
     assert d.beta / d.alpha >= 0.99
+
+
+def test_non_minimum_phase_output_is_diagnosed():
+    """y = x1 + u on a pendulum: zero dynamics [[0, 1], [-cos x1 - 1, -1]] reach eigenvalue 0."""
+    import casadi as ca
+
+    x = ca.SX.sym("x", 2)
+    plant = wm.Plant(x, ca.vertcat(x[1], -ca.sin(x[0]) - x[1]), [[0], [1]], [[1, 0]], [[1]])
+    poly = wm.JacobianPolytope.from_box(plant, [-np.inf] * 2, [np.inf] * 2)
+    with pytest.raises(wm.InfeasibleDesignError, match="zero dynamics .* not Hurwitz"):
+        wm.codesign(poly, alpha=4.0, progress=False)
+    cert = wm.detection_gain(poly, [[1.0, 1.0]], [[0.0], [1.0]], [[1.0]])
+    assert not (cert.success and cert.value > 1e-6)
+    assert "zero dynamics" in cert.message

@@ -71,6 +71,29 @@ def _spectral_abscissa(As: FloatArray) -> FloatArray:
     return np.array([np.linalg.eigvals(A).real.max() for A in As])
 
 
+def zero_dynamics_abscissa(
+    V: FloatArray, B: FloatArray, C: FloatArray, D: FloatArray
+) -> FloatArray | None:
+    """Max real part of the eigenvalues of ``A_v - B D^-1 C`` per vertex (None unless D is
+    square and invertible): the lower-gain certificate with Q < 0 needs them negative."""
+    if D.shape[0] != D.shape[1] or np.linalg.matrix_rank(D) < D.shape[0]:
+        return None
+    return _spectral_abscissa(V - B @ np.linalg.solve(D, C))
+
+
+def zero_dynamics_hint(poly: JacobianPolytope) -> str:
+    """A sentence on the plant's zero dynamics for error messages ('' if they are Hurwitz)."""
+    p = poly.plant
+    zd = zero_dynamics_abscissa(np.array(poly.vertices), p.B, p.C, p.D)
+    if zd is None or zd.max() < -1e-9:
+        return ""
+    return (
+        f"; the zero dynamics A_x - B D^-1 C are not Hurwitz at vertex {int(np.argmax(zd))} "
+        f"(max Re eig {zd.max():.3g}), so no K, L, G certifies beta > 0 "
+        "(docs/certificates.md, Sec. 5): change the output or shrink the box"
+    )
+
+
 def _finish(cert: GainCertificate, raise_on_failure: bool) -> GainCertificate:
     if raise_on_failure and not cert.success:
         raise CertificateError(cert.message)
@@ -176,12 +199,29 @@ def _failure_hint(kind: str, info: SolveInfo, diag: dict[str, Any]) -> str:
             "upper gain can be certified: stabilise the loop or shrink the state box"
         )
     elif kind in ("lower", "detection"):
-        msg += "; try a smaller state box or a different K, L (Q < 0 is required)"
+        zd = diag.get("zero_dynamics_abscissa")
+        if zd is not None and zd.max() >= -1e-9:
+            msg += (
+                f"; the zero dynamics A_x - B D^-1 C are not Hurwitz at vertex "
+                f"{int(np.argmax(zd))} (max Re eig {zd.max():.3g}), which Q < 0 requires "
+                "whatever K, L, G are (docs/certificates.md, Sec. 5)"
+            )
+        else:
+            msg += "; try a smaller state box or a different K, L (Q < 0 is required)"
     return msg
 
 
 def _success_message(kind: str, value: float, diag: dict[str, Any]) -> str:
     msg = f"certified {kind} gain {value:.6g}"
+    zd = diag.get("zero_dynamics_abscissa")
+    if kind in ("lower", "detection") and value <= 1e-6:
+        msg += "; no positive lower gain is certified"
+        if zd is not None and zd.max() >= -1e-9:
+            msg += (
+                f": the zero dynamics A_x - B D^-1 C are not Hurwitz at vertex "
+                f"{int(np.argmax(zd))} (max Re eig {zd.max():.3g}; docs/certificates.md, "
+                "Sec. 5)"
+            )
     bound = diag.get("feedthrough_bound")
     if kind in ("lower", "detection") and bound is not None:
         if value >= bound - 1e-4 * max(1.0, abs(bound)):
@@ -436,6 +476,10 @@ def _gain_on(
     options = {**inputs, "seed": s.seed}
     if sense == "lower" and diag["feedthrough_bound"] <= 1e-12:
         return _remark2(kind, D, options)
+    if sense == "lower" and D.shape[0] == D.shape[1]:
+        # with D square and invertible, Q < 0 needs the zero dynamics A - B D^-1 C to be
+        # contracting (docs/certificates.md, Sec. 5); for Prop. 3 they do not depend on K, L, G
+        diag["zero_dynamics_abscissa"] = zero_dynamics_abscissa(V, B, C, D)
     return _optimise_gain(
         kind,
         sense,

@@ -26,6 +26,7 @@ from .analysis import (
     _Setup,
     detection_gain,
     performance_gain,
+    zero_dynamics_hint,
 )
 from .conditions import detection_system, performance_condition_dual
 from .design_check import all_passed, verify_design, worst
@@ -639,7 +640,8 @@ def codesign(
     Q0, L0, beta_start, eps1_used = _codesign_start(s, K0, G0, eps1, margin, solver, solver_options)
     if beta_start < beta0:
         raise InfeasibleDesignError(
-            f"the initial design certifies beta = {beta_start:.3g} < beta0 = {beta0:g}; lower beta0"
+            f"the initial design certifies beta = {beta_start:.3g} < beta0 = {beta0:g}"
+            + (zero_dynamics_hint(poly) or "; lower beta0 or change alpha")
         )
 
     P = cp.Variable((n, n), symmetric=True)
