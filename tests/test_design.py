@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import wmcasadi as wm
-import wmcasadi.design as design_mod
+import wmcasadi._design_common as design_mod
 from wmcasadi.cli import main
 from wmcasadi.paper import PAPER_INITIAL_GAINS
 
@@ -156,7 +156,7 @@ def test_interrupt_returns_best_verified_design(robot_poly, monkeypatch):
 
     def interrupting(problem, **kw):
         calls["n"] += 1
-        if calls["n"] > 6:  # after the start and a couple of iterations
+        if calls["n"] > 2:  # during the third iteration
             raise KeyboardInterrupt
         return real(problem, **kw)
 

@@ -11,19 +11,18 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import cvxpy as cp
 import numpy as np
 
 from ._validation import FloatArray, as_matrix, check_positive
-from .certificates import GainCertificate, RateCertificate
+from .certificates import GainCertificate
 from .conditions import (
     detection_system,
     lower_gain_condition,
     performance_system,
-    rate_condition,
     upper_gain_condition,
 )
 from .exceptions import CertificateError
@@ -31,6 +30,14 @@ from .lmi import DEFAULT_MARGIN, VERIFY_FRACTION, SolveInfo, solve, verify
 
 if TYPE_CHECKING:
     from .polytope import JacobianPolytope
+from ._polydata import (
+    CERTIFICATE_NORM_BOUND,
+    MARGIN_TRIES,
+    PolytopeData,
+    spectral_abscissa,
+    zero_dynamics_abscissa,
+)
+from .rates import contraction_rates as contraction_rates
 
 __all__ = [
     "upper_incremental_gain",
@@ -39,59 +46,6 @@ __all__ = [
     "performance_gain",
     "contraction_rates",
 ]
-
-_MARGIN_TRIES = (1.0, 10.0, 100.0)  # re-solve with a larger margin if the check fails
-#: When the optimum is approached only as ||P|| or ||Q|| grows without bound the solver ends
-#: "inaccurate"; the problem is then re-solved with ||X|| <= this bound (a restriction, so
-#: the certificate stays sound).
-CERTIFICATE_NORM_BOUND = 1e4
-
-
-class _Setup:
-    """Vertices and sampled exact Jacobians of a polytope, mapped to a closed loop."""
-
-    def __init__(self, poly: JacobianPolytope, n_samples: int, seed: int) -> None:
-        self.poly = poly
-        self.plant = poly.plant
-        X = poly.sample_states(int(n_samples), np.random.default_rng(seed))
-        self.vertices = np.array(poly.vertices)
-        self.samples = self.plant.jacobians(X)
-        self.n_samples = int(n_samples)
-        self.seed = seed
-
-    def plant_matrices(self, B: Any, C: Any, D: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
-        n = self.plant.n_states
-        B_ = as_matrix("B", self.plant.B if B is None else B, (n, None))
-        C_ = as_matrix("C", self.plant.C if C is None else C, (None, n))
-        D_ = as_matrix("D", self.plant.D if D is None else D, (C_.shape[0], B_.shape[1]))
-        return B_, C_, D_
-
-
-def _spectral_abscissa(As: FloatArray) -> FloatArray:
-    return np.array([np.linalg.eigvals(A).real.max() for A in As])
-
-
-def zero_dynamics_abscissa(
-    V: FloatArray, B: FloatArray, C: FloatArray, D: FloatArray
-) -> FloatArray | None:
-    """Max real part of the eigenvalues of ``A_v - B D^-1 C`` per vertex (None unless D is
-    square and invertible): the lower-gain certificate with Q < 0 needs them negative."""
-    if D.shape[0] != D.shape[1] or np.linalg.matrix_rank(D) < D.shape[0]:
-        return None
-    return _spectral_abscissa(V - B @ np.linalg.solve(D, C))
-
-
-def zero_dynamics_hint(poly: JacobianPolytope) -> str:
-    """A sentence on the plant's zero dynamics for error messages ('' if they are Hurwitz)."""
-    p = poly.plant
-    zd = zero_dynamics_abscissa(np.array(poly.vertices), p.B, p.C, p.D)
-    if zd is None or zd.max() < -1e-9:
-        return ""
-    return (
-        f"; the zero dynamics A_x - B D^-1 C are not Hurwitz at vertex {int(np.argmax(zd))} "
-        f"(max Re eig {zd.max():.3g}), so no K, L, G certifies beta > 0 "
-        "(docs/certificates.md, Sec. 5): change the output or shrink the box"
-    )
 
 
 def _finish(cert: GainCertificate, raise_on_failure: bool) -> GainCertificate:
@@ -130,7 +84,7 @@ def _optimise_gain(
 
     sign = 1.0 if sense == "upper" else -1.0  # X = P > 0 or X = Q < 0
     last: tuple[SolveInfo, Any] | None = None
-    for factor in _MARGIN_TRIES:
+    for factor in MARGIN_TRIES:
         mu = margin * factor
         cons = [conds(A, X, gamma)[0] >> mu * I_all for A in vertices]
         cons.append(sign * X >> mu * np.eye(n))
@@ -282,7 +236,7 @@ def upper_incremental_gain(
     GainCertificate
         ``value`` is gamma+ on energies; ``l2_gain`` its square root (ERRATA 5).
     """
-    s = _Setup(poly, n_samples, seed)
+    s = PolytopeData(poly, n_samples, seed)
     B_, C_, D_ = s.plant_matrices(B, C, D)
     return _finish(
         _gain_on(
@@ -323,7 +277,7 @@ def lower_incremental_gain(
     but certifies nothing, since the storage -x'Qx must be positive) is reported as
     ``diagnostics["sign_free_value"]``. Parameters as in :func:`upper_incremental_gain`.
     """
-    s = _Setup(poly, n_samples, seed)
+    s = PolytopeData(poly, n_samples, seed)
     B_, C_, D_ = s.plant_matrices(B, C, D)
     cert = _gain_on(
         s,
@@ -366,7 +320,7 @@ def detection_gain(
     maximum beta with Q < 0. ``beta <= lambda_min(G'D'DG)`` always (the (2,2) block); when
     the optimum sits there the message says so.
     """
-    s = _Setup(poly, n_samples, seed)
+    s = PolytopeData(poly, n_samples, seed)
     B, C, D = s.plant_matrices(None, None, None)
     K_, L_, G_ = _gains(s, K, L, G)
     V = detection_system(s.vertices, B, C, D, K_, L_, G_)[0]
@@ -414,7 +368,7 @@ def performance_gain(
         Performance output: the paper's ``y' = (C - D K) x' + D G xi`` (ERRATA 2; then
         ``alpha >= lambda_max(G'D'DG)``) or the physical plant output ``C x'``.
     """
-    s = _Setup(poly, n_samples, seed)
+    s = PolytopeData(poly, n_samples, seed)
     B, C, D = s.plant_matrices(None, None, None)
     check_positive("eps", eps)
     K_, _, G_ = _gains(s, K, None, G)
@@ -439,7 +393,7 @@ def performance_gain(
     return _finish(cert, raise_on_failure)
 
 
-def _gains(s: _Setup, K: Any, L: Any, G: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
+def _gains(s: PolytopeData, K: Any, L: Any, G: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
     n, m, p = s.plant.n_states, s.plant.n_inputs, s.plant.n_outputs
     K_ = as_matrix("K", K, (m, n))
     L_ = as_matrix("L", L, (n, p)) if L is not None else np.zeros((n, p))
@@ -448,7 +402,7 @@ def _gains(s: _Setup, K: Any, L: Any, G: Any) -> tuple[FloatArray, FloatArray, F
 
 
 def _gain_on(
-    s: _Setup,
+    s: PolytopeData,
     kind: str,
     sense: str,
     V: FloatArray,
@@ -463,7 +417,7 @@ def _gain_on(
     inputs: dict[str, Any],
 ) -> GainCertificate:
     check_positive("margin", margin)
-    alpha_v = _spectral_abscissa(V)
+    alpha_v = spectral_abscissa(V)
     DtD = D.T @ D
     diag: dict[str, Any] = {
         "spectral_abscissa": alpha_v,
@@ -513,143 +467,3 @@ def _sign_free_lower(
     cons = [lower_gain_condition(A, B, C, D, Q, g) >> 0 for A in V]
     info = solve(cp.Problem(cp.Maximize(g), cons), solver=solver, solver_options=solver_options)
     return float(g.value) if info.optimal and g.value is not None else None
-
-
-# --------------------------------------------------------------------- Lemma 3
-def contraction_rates(
-    poly: JacobianPolytope,
-    *,
-    K: Any = None,
-    L: Any = None,
-    margin: float = DEFAULT_MARGIN,
-    rtol: float = 1e-3,
-    n_samples: int = 1000,
-    seed: int = 0,
-    solver: str = "CLARABEL",
-    solver_options: Mapping[str, Any] | None = None,
-    raise_on_failure: bool = False,
-) -> RateCertificate:
-    """Lemma 3: the largest certified rates eps1 (eq. obsv2, needs L) and eps2 (eq. ctrl2, needs K).
-
-    Each rate is found by bisection on a DPP-compiled LMI feasibility problem
-    ``-(A_cl^T R + R A_cl + eps R) >= margin I`` at every vertex with ``R >= I`` (the
-    condition is homogeneous in R). The bisection starts below the necessary bound
-    ``-2 max_v max Re eig(A_cl,v)`` and stops at relative width ``rtol``.
-    """
-    if K is None and L is None:
-        raise ValueError("contraction_rates needs K (for eps2), L (for eps1) or both")
-    s = _Setup(poly, n_samples, seed)
-    B, C, _ = s.plant_matrices(None, None, None)
-    n, m, p = s.plant.n_states, s.plant.n_inputs, s.plant.n_outputs
-    results: dict[str, tuple[float, float, FloatArray | None, Any, int, str]] = {}
-    if L is not None:
-        L_ = as_matrix("L", L, (n, p))
-        results["observer"] = _max_rate(
-            s.vertices - L_ @ C, s.samples - L_ @ C, False, margin, rtol, solver, solver_options
-        )
-    if K is not None:
-        K_ = as_matrix("K", K, (m, n))
-        results["controller"] = _max_rate(
-            s.vertices - B @ K_, s.samples - B @ K_, True, margin, rtol, solver, solver_options
-        )
-    ok = all(
-        math.isfinite(r[0]) and r[0] > 0 and r[3] is not None and r[3].passed
-        for r in results.values()
-    )
-    msgs = [f"{k}: {r[5]}" for k, r in results.items()]
-    obs, ctl = results.get("observer"), results.get("controller")
-    cert = RateCertificate(
-        eps1=None if obs is None else obs[0],
-        eps2=None if ctl is None else ctl[0],
-        eps1_upper=None if obs is None else obs[1],
-        eps2_upper=None if ctl is None else ctl[1],
-        R=None if obs is None else obs[2],
-        S=None if ctl is None else ctl[2],
-        success=ok,
-        message="; ".join(msgs),
-        verification={k: r[3] for k, r in results.items() if r[3] is not None},
-        solves=sum(r[4] for r in results.values()),
-        options={
-            "margin": margin,
-            "rtol": rtol,
-            "solver": solver,
-            "seed": seed,
-            "n_samples": n_samples,
-        },
-    )
-    if raise_on_failure and not ok:
-        raise CertificateError(cert.message)
-    return cert
-
-
-def _max_rate(
-    V: FloatArray,
-    S: FloatArray,
-    dual: bool,
-    margin: float,
-    rtol: float,
-    solver: str,
-    solver_options: Mapping[str, Any] | None,
-) -> tuple[float, float, FloatArray | None, Any, int, str]:
-    """Bisection for the largest eps with a verified rate certificate; returns
-    (eps, upper bound, X, verification, solves, message)."""
-    abscissa = _spectral_abscissa(V)
-    upper = float(-2.0 * abscissa.max())
-    if upper <= 0:
-        worst = int(np.argmax(abscissa))
-        return (
-            math.nan,
-            upper,
-            None,
-            None,
-            0,
-            f"the closed loop is not Hurwitz at vertex {worst} (max Re eig "
-            f"{abscissa[worst]:.3g}): no rate > 0 exists; change the gain or the box",
-        )
-    n = V.shape[1]
-    X = cp.Variable((n, n), symmetric=True)
-    eps = cp.Parameter(nonneg=True)
-    cons = [rate_condition(A, X, eps, dual=dual) >> margin * np.eye(n) for A in V]
-    prob = cp.Problem(cp.Minimize(0), [*cons, X >> np.eye(n)])
-
-    def attempt(e: float) -> tuple[FloatArray, Any] | None:
-        eps.value = e
-        info = solve(prob, solver=solver, solver_options=solver_options)
-        if not info.optimal or X.value is None:
-            return None
-        Xv = np.array(X.value)
-        chk = verify(
-            _rate_check(Xv, e, dual),
-            V,
-            S,
-            margin=VERIFY_FRACTION * margin,
-            constants={"S" if dual else "R": Xv},
-            names=("Lemma 3",),
-        )
-        return (Xv, chk) if chk.passed else None
-
-    lo, hi, solves = 0.0, upper, 0
-    best = attempt(lo)
-    solves += 1
-    if best is None:
-        return (
-            math.nan,
-            upper,
-            None,
-            None,
-            solves,
-            "no verified certificate even at rate 0 (try a smaller box)",
-        )
-    while hi - lo > rtol * max(hi, 1e-12):
-        mid = 0.5 * (lo + hi)
-        res = attempt(mid)
-        solves += 1
-        if res is None:
-            hi = mid
-        else:
-            lo, best = mid, res
-    return (lo, upper, best[0], best[1], solves, f"certified rate {lo:.6g}")
-
-
-def _rate_check(Xv: FloatArray, e: float, dual: bool) -> Callable[[FloatArray], Sequence[Any]]:
-    return lambda A: [rate_condition(A, Xv, e, dual=dual)]

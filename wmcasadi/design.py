@@ -17,18 +17,27 @@ from typing import TYPE_CHECKING, Any
 
 import cvxpy as cp
 import numpy as np
-from tqdm.auto import tqdm
 
 from ._validation import FloatArray, as_matrix, check_positive
-from .analysis import (
-    _MARGIN_TRIES,
-    CERTIFICATE_NORM_BOUND,
-    _Setup,
-    detection_gain,
-    performance_gain,
-    zero_dynamics_hint,
+from .conditions import (
+    performance_condition_dual,
 )
-from .conditions import detection_system, performance_condition_dual
+from .exceptions import InfeasibleDesignError
+from .lmi import DEFAULT_MARGIN, SolveInfo, bmat, solve, symmetrize
+
+if TYPE_CHECKING:
+    from .polytope import JacobianPolytope
+from ._design_common import (
+    check_design_args,
+    dims,
+    iterate,
+    norm_bound,
+    plain_options,
+    solve_verified,
+)
+from ._polydata import CERTIFICATE_NORM_BOUND, PolytopeData, zero_dynamics_hint
+from .algorithm1 import design_watermark_gain as design_watermark_gain
+from .analysis import detection_gain, performance_gain
 from .design_check import all_passed, verify_design, worst
 from .design_lmis import (
     Linearisation,
@@ -41,27 +50,9 @@ from .design_lmis import (
     performance_ccp,
 )
 from .design_result import DesignResult, IterationRecord
-from .exceptions import InfeasibleDesignError, InvalidInputError
 from .gains import Gains
-from .lmi import DEFAULT_MARGIN, SolveInfo, bmat, solve, symmetrize
-
-if TYPE_CHECKING:
-    from .polytope import JacobianPolytope
 
 __all__ = ["initial_design", "design_watermark_gain", "codesign"]
-
-_OUTPUTS = ("paper", "physical")
-
-
-def _check_common(alpha: float, output: str) -> float:
-    a = check_positive("alpha", alpha)
-    if output not in _OUTPUTS:
-        raise InvalidInputError(f"output must be one of {_OUTPUTS}; got {output!r}")
-    return a
-
-
-def _vars_P_s(s: _Setup) -> tuple[int, int, int]:
-    return s.plant.n_states, s.plant.n_inputs, s.plant.n_outputs
 
 
 def initial_design(
@@ -102,11 +93,11 @@ def initial_design(
         If no K satisfies Proposition 4 even with G = 0 (the loop cannot be stabilised on the
         polytope), or no L reaches the rate ``eps1``; the message says what to relax.
     """
-    alpha = _check_common(alpha, output)
+    alpha = check_design_args(alpha, output)
     check_positive("eps", eps)
     check_positive("eps1", eps1)
-    s = _Setup(poly, n_samples, seed)
-    n, m, p = _vars_P_s(s)
+    s = PolytopeData(poly, n_samples, seed)
+    n, m, p = dims(s)
     B, C, D = s.plant.B, s.plant.C, s.plant.D
     G0 = as_matrix("G", np.eye(m) * G if np.ndim(G) == 0 else G, (m, m))
 
@@ -206,7 +197,7 @@ def initial_design(
         ),
         success=ok,
         message=note + ("all original conditions verified" if ok else "independent check FAILED"),
-        options=_options(
+        options=plain_options(
             alpha=alpha,
             eps=eps,
             eps1=eps1,
@@ -220,351 +211,6 @@ def initial_design(
     )
 
 
-def _options(**kw: Any) -> dict[str, Any]:
-    return {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v) for k, v in kw.items()}
-
-
-# ----------------------------------------------------------------- Algorithm 1
-def design_watermark_gain(
-    poly: JacobianPolytope,
-    K: Any,
-    L: Any,
-    *,
-    alpha: float,
-    iterations: int = 30,
-    beta0: float = 0.01,
-    G_init: Any = 1.0,
-    eps: float = 1e-3,
-    eps1: float | None = None,
-    output: str = "paper",
-    tol: float = 1e-7,
-    prox: float = 1e-4,
-    margin: float = DEFAULT_MARGIN,
-    n_samples: int = 1000,
-    seed: int = 0,
-    solver: str = "CLARABEL",
-    solver_options: Mapping[str, Any] | None = None,
-    progress: bool = True,
-) -> DesignResult:
-    """Algorithm 1: the watermark gain G for fixed K, L (Proposition 5's iterative LMI).
-
-    Each iteration maximises beta subject to Proposition 4 (P_s-form, linear in (P_s, G) for
-    a fixed K) and Proposition 5 linearised at the previous (Q0, G0); the previous iterate is
-    feasible (ERRATA 7), so beta_i never decreases. ``eps1`` (default: the largest certified
-    rate of L, from :func:`wmcasadi.analysis.contraction_rates`) is only reported.
-
-    Raises
-    ------
-    InfeasibleDesignError
-        If the start (G_init, or its largest feasible multiple) certifies less than ``beta0``.
-    """
-    from .analysis import contraction_rates
-
-    alpha = _check_common(alpha, output)
-    s = _Setup(poly, n_samples, seed)
-    n, m, p = _vars_P_s(s)
-    B, C, D = s.plant.B, s.plant.C, s.plant.D
-    K_ = as_matrix("K", K, (m, n))
-    L_ = as_matrix("L", L, (n, p))
-    G0 = as_matrix("G_init", np.eye(m) * G_init if np.ndim(G_init) == 0 else G_init, (m, m))
-    rates = contraction_rates(poly, K=K_, L=L_, n_samples=n_samples, seed=seed, solver=solver)
-    if not rates.success or rates.R is None:
-        raise InfeasibleDesignError(f"K, L do not satisfy Lemma 3: {rates.message}")
-    eps1_v = float(eps1) if eps1 is not None else float(rates.eps1 or 0.0)
-    R_obs: FloatArray = rates.R
-
-    Q = cp.Variable((n, n), symmetric=True)
-    Gv = cp.Variable((m, m))
-    beta = cp.Variable()
-    Ps = cp.Variable((n, n), symmetric=True)
-    Q0, Q0Q0 = cp.Parameter((n, n), symmetric=True), cp.Parameter((n, n), symmetric=True)
-    Bl = B - L_ @ D
-    Mw = Bl.T @ Bl + D.T @ D  # Proposition 5's M = (B - LD)'(B - LD) + D'D
-    MG0, G0MG0 = cp.Parameter((m, m)), cp.Parameter((m, m), symmetric=True)
-    Cb = C - D @ K_
-    bound = cp.Parameter(pos=True, value=CERTIFICATE_NORM_BOUND)
-    mu = cp.Parameter(nonneg=True, value=margin)  # raised if an iterate fails its check
-    cons = [-Q >> mu * np.eye(n), Ps >> mu * np.eye(n)]
-    # keep the certificates bounded: the optimum is often approached as ||Q|| grows, which
-    # the solver reports as "inaccurate" (a restriction, so every certificate stays sound)
-    cons += [-Q << bound * np.eye(n), Ps << bound * np.eye(n)]
-    for A in s.vertices:
-        Ab = detection_system(A, B, C, D, K_, L_, np.eye(m))[0]
-        M11 = Q @ Q0 + Q0 @ Q - Q0Q0 + he(Q @ Ab) + Cb.T @ Cb - mu * np.eye(n)
-        M22 = he(Gv.T @ MG0) - G0MG0 - beta * np.eye(m) - mu * np.eye(m)
-        prop5 = cp.bmat(
-            [
-                [M11, Cb.T @ D @ Gv, -Q],
-                [(Cb.T @ D @ Gv).T, M22, (Bl @ Gv).T],
-                [-Q, Bl @ Gv, np.eye(n)],
-            ]
-        )
-        cons.append(symmetrize(prop5) >> 0)
-        Ac = A - B @ K_
-        CPs = Cb @ Ps if output == "paper" else C @ Ps
-        Dcl = D @ Gv if output == "paper" else np.zeros((p, m))
-        cons.append(
-            performance_condition_dual(Ac @ Ps, B @ Gv, CPs, Dcl, Ps, alpha, eps)
-            >> mu * np.eye(n + m + p)
-        )
-    G_prev = cp.Parameter((m, m))
-    # proximal term: makes each optimum unique (the plain LMI optimum is degenerate and
-    # ends "inaccurate"); the previous iterate still scores beta_prev, so beta_i never drops
-    objective = beta - prox * (cp.sum_squares(Q - Q0) + cp.sum_squares(Gv - G_prev))
-    problem = cp.Problem(cp.Maximize(objective), cons)
-
-    start = _watermark_start(
-        s, poly, K_, L_, G0, alpha, eps, output, margin, solver, solver_options, n_samples, seed
-    )
-    G_cur, Q_cur, Ps_cur, beta_cur, note = start
-    bound.value = _norm_bound(Q_cur, Ps_cur)
-    if beta_cur < beta0:
-        raise InfeasibleDesignError(
-            f"the starting point certifies beta = {beta_cur:.3g} < beta0 = {beta0:g}; lower "
-            "beta0 or start from another G_init, K, L"
-        )
-
-    def check(
-        Gx: FloatArray, Qx: FloatArray, Psx: FloatArray, bx: float, mu_used: float = margin
-    ) -> dict[str, Any]:
-        return verify_design(
-            s,
-            K=K_,
-            L=L_,
-            G=Gx,
-            beta=bx,
-            alpha=alpha,
-            eps=eps,
-            eps1=eps1_v,
-            output=output,
-            Q=Qx,
-            R=R_obs,
-            margin=mu_used,
-            Ps=Psx,
-        )
-
-    checks = check(G_cur, Q_cur, Ps_cur, beta_cur)
-    if not all_passed(checks):
-        raise InfeasibleDesignError("the starting point of Algorithm 1 failed its check")
-    history = [IterationRecord(0, beta_cur, G_cur, 0.0, 0.0, worst(checks))]
-    message = "iteration limit reached"
-
-    def step(state: tuple[Any, ...]) -> tuple[tuple[Any, ...], SolveInfo] | None:
-        Gc, Qc = state[0], state[1]
-        Q0.value, Q0Q0.value = Qc, symmetrize(Qc @ Qc)
-        MG0.value, G0MG0.value = Mw @ Gc, symmetrize(Gc.T @ Mw @ Gc)
-        G_prev.value = Gc
-
-        def extract(mu_used: float) -> tuple[Any, ...]:
-            Gn, Qn, Psn = np.asarray(Gv.value), np.asarray(Q.value), np.asarray(Ps.value)
-            bn = float(np.asarray(beta.value))
-            return (Gn, Qn, Psn, bn, check(Gn, Qn, Psn, bn, mu_used), K_, L_)
-
-        return _solve_verified(problem, beta, mu, margin, extract, solver, solver_options)
-
-    state: tuple[Any, ...] = (G_cur, Q_cur, Ps_cur, beta_cur, checks, K_, L_)
-    state, history, message = _iterate(
-        step, state, history, iterations, tol, progress, "Algorithm 1"
-    )
-    G_f, Q_f, Ps_f, beta_f, checks_f = state[:5]
-    return DesignResult(
-        method="design_watermark_gain",
-        gains=Gains(K_, L_, G_f, name="algorithm1"),
-        beta=beta_f,
-        alpha=alpha,
-        eps1=eps1_v,
-        eps2=eps,
-        output=output,
-        matrices={"Q": Q_f, "P_s": Ps_f, "R": R_obs},
-        verification=checks_f,
-        history=tuple(history),
-        success=all_passed(checks_f),
-        message=note + message,
-        options=_options(
-            alpha=alpha,
-            iterations=iterations,
-            beta0=beta0,
-            G_init=G0,
-            eps=eps,
-            output=output,
-            tol=tol,
-            margin=margin,
-            solver=solver,
-            n_samples=n_samples,
-            seed=seed,
-        ),
-    )
-
-
-def _watermark_start(
-    s: _Setup,
-    poly: JacobianPolytope,
-    K: FloatArray,
-    L: FloatArray,
-    G0: FloatArray,
-    alpha: float,
-    eps: float,
-    output: str,
-    margin: float,
-    solver: str,
-    solver_options: Mapping[str, Any] | None,
-    n_samples: int,
-    seed: int,
-) -> tuple[FloatArray, FloatArray, FloatArray, float, str]:
-    """Largest feasible multiple of G0 under Proposition 4, then Q and beta (Proposition 3)."""
-    n, m, p = _vars_P_s(s)
-    B, C, D = s.plant.B, s.plant.C, s.plant.D
-    Ps = cp.Variable((n, n), symmetric=True)
-    scale = cp.Variable()
-    cons = [Ps >> margin * np.eye(n), scale <= 1.0, scale >= 0.0]
-    for A in s.vertices:
-        CPs = (C - D @ K) @ Ps if output == "paper" else C @ Ps
-        Dcl = D @ G0 * scale if output == "paper" else np.zeros((p, m))
-        cons.append(
-            performance_condition_dual((A - B @ K) @ Ps, B @ G0 * scale, CPs, Dcl, Ps, alpha, eps)
-            >> margin * np.eye(n + m + p)
-        )
-    info = solve(cp.Problem(cp.Maximize(scale), cons), solver=solver, solver_options=solver_options)
-    if not info.optimal or scale.value is None or float(scale.value) <= 1e-9:
-        raise InfeasibleDesignError(
-            f"Proposition 4 with this K is infeasible (status {info.status!r}) for every G: "
-            f"increase alpha (now {alpha:g}) or redesign K"
-        )
-    sc = float(scale.value)
-    G = G0 * sc if sc < 1 - 1e-6 else G0
-    note = f"G_init scaled by {sc:.6g} to meet alpha; " if sc < 1 - 1e-6 else ""
-    Ps_v = np.asarray(Ps.value)
-    if sc < 1 - 1e-6:  # re-solve P_s at the chosen G so it is interior
-        Ps_v = _ps_for(s, K, G, alpha, eps, output, margin, solver, solver_options)
-    cert = detection_gain(
-        poly,
-        K,
-        L,
-        G,
-        margin=margin,
-        n_samples=n_samples,
-        seed=seed,
-        solver=solver,
-        solver_options=solver_options,
-    )
-    if not cert.success:
-        raise InfeasibleDesignError(
-            f"Proposition 3 has no certificate at the start: {cert.message}"
-        )
-    return G, cert.matrices["Q"], Ps_v, cert.value, note
-
-
-def _ps_for(
-    s: _Setup,
-    K: FloatArray,
-    G: FloatArray,
-    alpha: float,
-    eps: float,
-    output: str,
-    margin: float,
-    solver: str,
-    solver_options: Mapping[str, Any] | None,
-) -> FloatArray:
-    n, m, p = _vars_P_s(s)
-    B, C, D = s.plant.B, s.plant.C, s.plant.D
-    Ps = cp.Variable((n, n), symmetric=True)
-    cons = [Ps >> margin * np.eye(n)]
-    for A in s.vertices:
-        CPs = (C - D @ K) @ Ps if output == "paper" else C @ Ps
-        Dcl = D @ G if output == "paper" else np.zeros((p, m))
-        cons.append(
-            performance_condition_dual((A - B @ K) @ Ps, B @ G, CPs, Dcl, Ps, alpha, eps)
-            >> margin * np.eye(n + m + p)
-        )
-    info = solve(cp.Problem(cp.Minimize(0), cons), solver=solver, solver_options=solver_options)
-    if not info.optimal or Ps.value is None:
-        raise InfeasibleDesignError(
-            f"Proposition 4 became infeasible at the scaled G ({info.status})"
-        )
-    return np.asarray(Ps.value)
-
-
-def _solve_verified(
-    problem: cp.Problem,
-    beta: cp.Variable,
-    mu: cp.Parameter,
-    margin: float,
-    extract: Any,
-    solver: str,
-    solver_options: Mapping[str, Any] | None,
-) -> tuple[tuple[Any, ...], SolveInfo] | None:
-    """Solve one iterate; if its independent check fails (solver residuals of the size of
-    the margin on large certificates), re-solve with the margin raised 10x, then 100x."""
-    out: tuple[tuple[Any, ...], SolveInfo] | None = None
-    for factor in _MARGIN_TRIES:
-        mu.value = margin * factor
-        info = solve(problem, solver=solver, solver_options=solver_options)
-        if not info.optimal or beta.value is None:
-            break
-        new = extract(margin * factor)
-        out = (new, info)
-        if all_passed(new[4]):
-            break
-    mu.value = margin
-    return out
-
-
-def _iterate(
-    step: Any,
-    state: tuple[Any, ...],
-    history: list[IterationRecord],
-    iterations: int,
-    tol: float,
-    progress: bool,
-    label: str,
-) -> tuple[tuple[Any, ...], list[IterationRecord], str]:
-    """Run ``step`` until the iteration limit, a stall, a failure or Ctrl-C.
-
-    States are tuples ``(G, Q, P or P_s, beta, checks, K, L)``; ``step(state)`` returns
-    ``(new_state, SolveInfo)`` or None. An iterate is accepted only if its checks pass and
-    beta did not decrease.
-    """
-    if iterations < 0:
-        raise InvalidInputError(f"iterations must be >= 0; got {iterations}")
-    message = "iteration limit reached"
-    bar = tqdm(range(1, iterations + 1), desc=label, disable=not progress, leave=False)
-    try:
-        for i in bar:
-            out = step(state)
-            if out is None:
-                message = f"stopped at iteration {i}: the convexified LMI was not solved"
-                break
-            new, info = out
-            checks = new[4]
-            if not all_passed(checks):
-                message = f"stopped at iteration {i}: the iterate failed the independent check"
-                break
-            beta_prev, beta_new = state[3], new[3]
-            if beta_new < beta_prev:
-                # the previous iterate is feasible, so a drop is solver inaccuracy: stop there
-                message = (
-                    f"converged at iteration {i - 1}: the next solve returned a beta "
-                    f"{beta_prev - beta_new:.1e} lower (solver accuracy); kept the best"
-                )
-                break
-            state = new
-            history.append(
-                IterationRecord(
-                    i, beta_new, new[0], info.solve_time, info.compile_time, worst(checks)
-                )
-            )
-            bar.set_postfix(beta=f"{beta_new:.5g}")
-            if beta_new - beta_prev <= tol * max(1.0, abs(beta_new)):
-                message = f"converged at iteration {i} (beta gain below tol = {tol:g})"
-                break
-    except KeyboardInterrupt:
-        message = f"interrupted after {len(history) - 1} iterations; best verified design kept"
-    finally:
-        bar.close()
-    return state, history, message
-
-
-# ----------------------------------------------------------------- Algorithm 2
 def codesign(
     poly: JacobianPolytope,
     *,
@@ -600,7 +246,7 @@ def codesign(
         buy a large G.
     Other parameters as in :func:`initial_design` and :func:`design_watermark_gain`.
     """
-    alpha = _check_common(alpha, output)
+    alpha = check_design_args(alpha, output)
     init = initial_design(
         poly,
         alpha=alpha,
@@ -614,8 +260,8 @@ def codesign(
         solver=solver,
         solver_options=solver_options,
     )
-    s = _Setup(poly, n_samples, seed)
-    n, m, p = _vars_P_s(s)
+    s = PolytopeData(poly, n_samples, seed)
+    n, m, p = dims(s)
     B, C, D = s.plant.B, s.plant.C, s.plant.D
     K0, L0, G0 = init.K, init.L, init.G
     for name, limit, val in (("K_max", K_max, K0), ("L_max", L_max, L0)):
@@ -696,7 +342,7 @@ def codesign(
         )
 
     P0m = P0.matrices["P"]
-    bound.value = _norm_bound(P0m, Q0)
+    bound.value = norm_bound(P0m, Q0)
     checks = check(K0, L0, G0, P0m, Q0, beta_start)
     if not all_passed(checks):
         raise InfeasibleDesignError("the starting point of Algorithm 2 failed its check")
@@ -723,10 +369,10 @@ def codesign(
             bn = float(np.asarray(beta.value))
             return (Gn, Qn, Pn, bn, check(Kn, Ln, Gn, Pn, Qn, bn, mu_used), Kn, Ln)
 
-        return _solve_verified(problem, beta, mu, margin, extract, solver, solver_options)
+        return solve_verified(problem, beta, mu, margin, extract, solver, solver_options)
 
     state: tuple[Any, ...] = (G0, Q0, P0m, beta_start, checks, K0, L0)
-    state, history, message = _iterate(
+    state, history, message = iterate(
         step, state, history, iterations, tol, progress, "Algorithm 2"
     )
     G_f, Q_f, P_f, beta_f, checks_f, K_f, L_f = state
@@ -743,7 +389,7 @@ def codesign(
         history=tuple(history),
         success=all_passed(checks_f),
         message=message,
-        options=_options(
+        options=plain_options(
             alpha=alpha,
             iterations=iterations,
             beta0=beta0,
@@ -762,13 +408,8 @@ def codesign(
     )
 
 
-def _norm_bound(*mats: FloatArray) -> float:
-    """Bound on the certificate norms: the default, or 10x the start's if that is larger."""
-    return max(CERTIFICATE_NORM_BOUND, 10.0 * max(float(np.linalg.norm(M, 2)) for M in mats))
-
-
 def _codesign_start(
-    s: _Setup,
+    s: PolytopeData,
     K: FloatArray,
     G: FloatArray,
     eps1: float,
@@ -782,7 +423,7 @@ def _codesign_start(
     the observer gain is re-chosen here jointly with Q (largest beta). eps1 is halved (at most
     6 times) when the rate cannot be met with ``R = -Q``.
     """
-    n, m, p = _vars_P_s(s)
+    n, m, p = dims(s)
     B, C, D = s.plant.B, s.plant.C, s.plant.D
     Q = cp.Variable((n, n), symmetric=True)
     W = cp.Variable((n, p))

@@ -23,13 +23,13 @@ from .conditions import (
 from .lmi import VERIFY_FRACTION, Verification, verify
 
 if TYPE_CHECKING:
-    from .analysis import _Setup
+    from ._polydata import PolytopeData
 
 __all__ = ["verify_design"]
 
 
 def verify_design(
-    setup: _Setup,
+    setup: PolytopeData,
     *,
     K: FloatArray,
     L: FloatArray,
