@@ -22,7 +22,7 @@ def _fd_jacobian(plant: wm.Plant, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
 
 def _pendulum_like() -> wm.Plant:
     x = ca.SX.sym("x", 2)
-    f = ca.vertcat(x[1] * ca.exp(-x[0] ** 2), -ca.tanh(x[0]) * x[1] - ca.log(1 + x[1] ** 2))
+    f = ca.vertcat(x[1] * ca.exp(-(x[0] ** 2)), -ca.tanh(x[0]) * x[1] - ca.log(1 + x[1] ** 2))
     return wm.Plant(x, f, [[0], [1]], [[1, 0]], [[1]])
 
 
@@ -84,8 +84,9 @@ def test_free_symbols_and_parameters():
     p = wm.Plant(x, ca.vertcat(x[1], -a * x[0]), [[0], [1]], [[1, 0]], [[1]], parameters={"a": 3.0})
     assert p.jacobian([0.0, 0.0])[1, 0] == pytest.approx(-3.0)
     with pytest.raises(wm.InvalidInputError, match=r"parameters\['a'\] must be finite"):
-        wm.Plant(x, ca.vertcat(x[1], -a * x[0]), [[0], [1]], [[1, 0]], [[1]],
-                 parameters={"a": np.nan})
+        wm.Plant(
+            x, ca.vertcat(x[1], -a * x[0]), [[0], [1]], [[1, 0]], [[1]], parameters={"a": np.nan}
+        )
 
 
 @pytest.mark.parametrize(

@@ -172,9 +172,7 @@ class PlainLinearisation:
         return he(self.N0.T @ N) - self.N0tN0
 
 
-def observer_rate_lmi(
-    A: FloatArray, C: FloatArray, Q: Any, W: Any, eps1: Any, margin: Any
-) -> Any:
+def observer_rate_lmi(A: FloatArray, C: FloatArray, Q: Any, W: Any, eps1: Any, margin: Any) -> Any:
     r"""Lemma 3 (eq. obsv2) with ``R = -Q`` and ``W = Q L``, as ``M >= 0``:
     ``He(Q A - W C) + eps1 Q >= margin I`` (linear in Q, W for a fixed rate)."""
     n = A.shape[0]
