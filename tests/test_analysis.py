@@ -210,3 +210,18 @@ def test_nonlinear_certificate_holds_on_sampled_states():
             ]
         )
         assert np.linalg.eigvalsh(M).max() <= 0
+
+
+@pytest.mark.parametrize("gains", [PAPER_INITIAL_GAINS, PAPER_OPT_GAINS])
+def test_observer_certificate_for_bound_is_tighter_and_valid(robot_poly, gains):
+    from wmcasadi.rates import observer_certificate_for_bound
+    from wmcasadi.thresholds import observer_error_bound
+
+    plant = robot_poly.plant
+    cert, xt = observer_certificate_for_bound(robot_poly, gains.L, 0.1, 0.05)
+    largest = contraction_rates(robot_poly, L=gains.L)
+    assert xt < observer_error_bound(gains.L, largest.R, largest.eps1, 0.1, 0.05)
+    assert cert.success and 0 < cert.eps1 <= largest.eps1_upper
+    for A in robot_poly.vertices:  # eq. obsv2, checked here
+        Ao = A - gains.L @ plant.C
+        assert np.linalg.eigvalsh(Ao.T @ cert.R + cert.R @ Ao + cert.eps1 * cert.R).max() < 0

@@ -1,8 +1,9 @@
 """``wmcasadi simulate``: the paper's robot replay scenario (Section VII) on CVODES.
 
 Attack at 70 s, window sigma = 2 s, uniform noise bounds 0.05, horizon 100 s, threshold of
-Theorem 1 from the Lemma 3 certificate of ``wmcasadi.analysis.contraction_rates`` on the
-robot's Jacobian polytope (all state bounds infinite: A_x depends on sin x1 only).
+Theorem 1 from the Lemma 3 certificate of ``wmcasadi.rates.observer_certificate_for_bound``
+(the verified R, eps1 with the tightest observer-error bound) on the robot's Jacobian
+polytope (all state bounds infinite: A_x depends on sin x1 only).
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from .analysis import contraction_rates
 from .attacks import ReplayAttack
 from .chaotic import ChaoticWatermark
 from .detector import ResidualEnergyDetector
@@ -25,6 +25,7 @@ from .noise import UniformNoise
 from .paper import paper_gains
 from .plants import single_link_robot
 from .polytope import JacobianPolytope
+from .rates import observer_certificate_for_bound
 from .simulate import Scenario, simulate
 from .thresholds import TheoreticalThreshold, theoretical_threshold
 from .watermarks import BernoulliWatermark, GaussianWatermark, NoWatermark, Watermark
@@ -83,10 +84,10 @@ def robot_threshold(gains: Gains, noise: UniformNoise) -> TheoreticalThreshold:
     """Theorem 1 threshold of the robot for ``gains`` (Lemma 3 certificate of L)."""
     plant = single_link_robot()
     poly = JacobianPolytope.from_box(plant, -np.inf, np.inf)
-    cert = contraction_rates(poly, L=gains.L)
-    if not cert.success or cert.R is None or cert.eps1 is None:
-        raise CertificateError(f"no Lemma 3 certificate for L: {cert.message}")
     w_bar, v_bar = noise.euclidean_bounds(plant.n_states, plant.n_outputs)
+    cert, _ = observer_certificate_for_bound(poly, gains.L, w_bar, v_bar)
+    if cert.R is None or cert.eps1 is None:
+        raise CertificateError(f"no Lemma 3 certificate for L: {cert.message}")
     return theoretical_threshold(plant.C, gains.L, cert.R, cert.eps1, w_bar, v_bar)
 
 

@@ -11,19 +11,17 @@ from typing import TYPE_CHECKING, Any
 import cvxpy as cp
 import numpy as np
 
+from ._polydata import PolytopeData, spectral_abscissa
 from ._validation import FloatArray, as_matrix
 from .certificates import RateCertificate
-from .conditions import (
-    rate_condition,
-)
+from .conditions import rate_condition
 from .exceptions import CertificateError
 from .lmi import DEFAULT_MARGIN, VERIFY_FRACTION, solve, verify
 
 if TYPE_CHECKING:
     from .polytope import JacobianPolytope
-from ._polydata import PolytopeData, spectral_abscissa
 
-__all__ = ["contraction_rates"]
+__all__ = ["contraction_rates", "observer_certificate_for_bound"]
 
 
 def contraction_rates(
@@ -163,3 +161,90 @@ def _max_rate(
 
 def _rate_check(Xv: FloatArray, e: float, dual: bool) -> Callable[[FloatArray], Sequence[Any]]:
     return lambda A: [rate_condition(A, Xv, e, dual=dual)]
+
+
+def observer_certificate_for_bound(
+    poly: JacobianPolytope,
+    L: Any,
+    w_bar: float,
+    v_bar: float,
+    *,
+    n_rates: int = 16,
+    margin: float = DEFAULT_MARGIN,
+    n_samples: int = 1000,
+    seed: int = 0,
+    solver: str = "CLARABEL",
+    solver_options: Mapping[str, Any] | None = None,
+) -> tuple[RateCertificate, float]:
+    """Lemma 3 certificate (R, eps1) of eq. obsv2 chosen for the tightest observer-error bound.
+
+    The largest rate of :func:`contraction_rates` comes with a badly conditioned R, and the
+    ISS bound ``xtilde_bar`` of ``docs/threshold.md`` (eq. (5)) grows with that condition.
+    Here, for ``n_rates`` rates ``eps1`` in ``(0, -2 max_v max Re eig(A_v - L C))``, crowding
+    towards the bound, we minimise ``lambda_max([I, -L]^T R [I, -L])`` subject to eq. obsv2
+    and ``R >= I`` (an LMI in R; its value is the joint bound of eq. (5)), evaluate eq. (5) with
+    :func:`wmcasadi.thresholds.observer_error_bound`, and keep the rate with the smallest
+    bound. The chosen certificate passes the same independent check as every other one.
+
+    Returns
+    -------
+    (RateCertificate, float)
+        The certificate (``eps1``, ``R``, verification) and its ``xtilde_bar``.
+    """
+    from .thresholds import observer_error_bound
+
+    s = PolytopeData(poly, n_samples, seed)
+    _, C, _ = s.plant_matrices(None, None, None)
+    n, p = s.plant.n_states, s.plant.n_outputs
+    L_ = as_matrix("L", L, (n, p))
+    V, S = s.vertices - L_ @ C, s.samples - L_ @ C
+    upper = float(-2.0 * spectral_abscissa(V).max())
+    if upper <= 0:
+        raise CertificateError(f"A_x - L C is not Hurwitz at every vertex (bound {upper:.3g})")
+    R = cp.Variable((n, n), symmetric=True)
+    t = cp.Variable()
+    eps = cp.Parameter(nonneg=True)
+    E = np.hstack([np.eye(n), -L_])  # [I, -L]: R^(1/2) (omega - L nu) = R^(1/2) E (omega; nu)
+    cons = [rate_condition(A, R, eps) >> margin * np.eye(n) for A in V]
+    cons += [R >> np.eye(n), t * np.eye(n + p) - E.T @ R @ E >> 0]
+    prob = cp.Problem(cp.Minimize(t), cons)
+    best: tuple[float, float, FloatArray, Any] | None = None
+    solves = 0
+    # rates crowd towards the bound, where the best trade-off usually lies
+    for e in upper * (1.0 - np.geomspace(0.9, 0.002, n_rates)):
+        eps.value = float(e)
+        info = solve(prob, solver=solver, solver_options=solver_options)
+        solves += 1
+        if not info.optimal or R.value is None:
+            continue
+        Rv = np.asarray(R.value)
+        chk = verify(
+            _rate_check(Rv, float(e), False),
+            V,
+            S,
+            margin=VERIFY_FRACTION * margin,
+            constants={"R": Rv},
+            names=("Lemma 3 (obsv2)",),
+        )
+        if not chk.passed:
+            continue
+        xt = observer_error_bound(L_, Rv, float(e), w_bar, v_bar)
+        if best is None or xt < best[0]:
+            best = (xt, float(e), Rv, chk)
+    if best is None:
+        raise CertificateError("no verified Lemma 3 certificate for L at any tried rate")
+    xt, e, Rv, chk = best
+    cert = RateCertificate(
+        eps1=e,
+        eps2=None,
+        eps1_upper=upper,
+        eps2_upper=None,
+        R=Rv,
+        S=None,
+        success=True,
+        message=f"rate {e:.4g} chosen for the smallest observer-error bound {xt:.4g}",
+        verification={"observer": chk},
+        solves=solves,
+        options={"margin": margin, "n_rates": n_rates, "w_bar": w_bar, "v_bar": v_bar},
+    )
+    return cert, xt
