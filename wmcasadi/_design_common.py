@@ -16,10 +16,19 @@ from .lmi import SolveInfo, solve
 if TYPE_CHECKING:
     pass
 from ._polydata import CERTIFICATE_NORM_BOUND, MARGIN_TRIES, PolytopeData
+from .conditions import performance_condition_dual
 from .design_check import all_passed, worst
 from .design_result import IterationRecord
 
-__all__ = ["check_design_args", "dims", "plain_options", "solve_verified", "iterate", "norm_bound"]
+__all__ = [
+    "check_design_args",
+    "dims",
+    "iterate",
+    "norm_bound",
+    "plain_options",
+    "prop4_dual_lmi",
+    "solve_verified",
+]
 
 OUTPUTS = ("paper", "physical")
 
@@ -117,6 +126,30 @@ def iterate(
     finally:
         bar.close()
     return state, history, message
+
+
+def prop4_dual_lmi(
+    A: FloatArray,
+    plant: Any,
+    Ps: Any,
+    KPs: Any,
+    G: Any,
+    alpha: float,
+    eps: float,
+    output: str,
+    mu: Any,
+) -> Any:
+    """Proposition 4 in P_s-form at one vertex, as a cvxpy constraint, given ``K P_s``.
+
+    ``KPs`` is ``K @ Ps`` for a fixed K or the variable ``Y = K P_s`` (initial design); ``G``
+    may be a number, ``scale * G0`` or a variable. Linear in ``(P_s, K P_s, G)``.
+    """
+    B, C, D = plant.B, plant.C, plant.D
+    p, m = D.shape
+    CPs = C @ Ps - D @ KPs if output == "paper" else C @ Ps
+    Dcl = D @ G if output == "paper" else np.zeros((p, m))
+    M = performance_condition_dual(A @ Ps - B @ KPs, B @ G, CPs, Dcl, Ps, alpha, eps)
+    return M >> mu * np.eye(A.shape[0] + m + p)
 
 
 def norm_bound(*mats: FloatArray) -> float:

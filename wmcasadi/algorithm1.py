@@ -11,7 +11,6 @@ import numpy as np
 from ._validation import FloatArray, as_matrix
 from .conditions import (
     detection_system,
-    performance_condition_dual,
 )
 from .exceptions import InfeasibleDesignError
 from .lmi import DEFAULT_MARGIN, SolveInfo, solve, symmetrize
@@ -24,6 +23,7 @@ from ._design_common import (
     iterate,
     norm_bound,
     plain_options,
+    prop4_dual_lmi,
     solve_verified,
 )
 from ._polydata import CERTIFICATE_NORM_BOUND, PolytopeData
@@ -113,13 +113,7 @@ def design_watermark_gain(
             ]
         )
         cons.append(symmetrize(prop5) >> 0)
-        Ac = A - B @ K_
-        CPs = Cb @ Ps if output == "paper" else C @ Ps
-        Dcl = D @ Gv if output == "paper" else np.zeros((p, m))
-        cons.append(
-            performance_condition_dual(Ac @ Ps, B @ Gv, CPs, Dcl, Ps, alpha, eps)
-            >> mu * np.eye(n + m + p)
-        )
+        cons.append(prop4_dual_lmi(A, s.plant, Ps, K_ @ Ps, Gv, alpha, eps, output, mu))
     G_prev = cp.Parameter((m, m))
     # proximal term: makes each optimum unique (the plain LMI optimum is degenerate and
     # ends "inaccurate"); the previous iterate still scores beta_prev, so beta_i never drops
@@ -225,18 +219,14 @@ def _watermark_start(
     seed: int,
 ) -> tuple[FloatArray, FloatArray, FloatArray, float, str]:
     """Largest feasible multiple of G0 under Proposition 4, then Q and beta (Proposition 3)."""
-    n, m, p = dims(s)
-    B, C, D = s.plant.B, s.plant.C, s.plant.D
+    n = s.plant.n_states
     Ps = cp.Variable((n, n), symmetric=True)
     scale = cp.Variable()
     cons = [Ps >> margin * np.eye(n), scale <= 1.0, scale >= 0.0]
-    for A in s.vertices:
-        CPs = (C - D @ K) @ Ps if output == "paper" else C @ Ps
-        Dcl = D @ G0 * scale if output == "paper" else np.zeros((p, m))
-        cons.append(
-            performance_condition_dual((A - B @ K) @ Ps, B @ G0 * scale, CPs, Dcl, Ps, alpha, eps)
-            >> margin * np.eye(n + m + p)
-        )
+    cons += [
+        prop4_dual_lmi(A, s.plant, Ps, K @ Ps, G0 * scale, alpha, eps, output, margin)
+        for A in s.vertices
+    ]
     info = solve(cp.Problem(cp.Maximize(scale), cons), solver=solver, solver_options=solver_options)
     if not info.optimal or scale.value is None or float(scale.value) <= 1e-9:
         raise InfeasibleDesignError(
@@ -278,17 +268,12 @@ def _ps_for(
     solver: str,
     solver_options: Mapping[str, Any] | None,
 ) -> FloatArray:
-    n, m, p = dims(s)
-    B, C, D = s.plant.B, s.plant.C, s.plant.D
+    n = s.plant.n_states
     Ps = cp.Variable((n, n), symmetric=True)
     cons = [Ps >> margin * np.eye(n)]
-    for A in s.vertices:
-        CPs = (C - D @ K) @ Ps if output == "paper" else C @ Ps
-        Dcl = D @ G if output == "paper" else np.zeros((p, m))
-        cons.append(
-            performance_condition_dual((A - B @ K) @ Ps, B @ G, CPs, Dcl, Ps, alpha, eps)
-            >> margin * np.eye(n + m + p)
-        )
+    cons += [
+        prop4_dual_lmi(A, s.plant, Ps, K @ Ps, G, alpha, eps, output, margin) for A in s.vertices
+    ]
     info = solve(cp.Problem(cp.Minimize(0), cons), solver=solver, solver_options=solver_options)
     if not info.optimal or Ps.value is None:
         raise InfeasibleDesignError(

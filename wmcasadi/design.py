@@ -19,9 +19,6 @@ import cvxpy as cp
 import numpy as np
 
 from ._validation import FloatArray, as_matrix, check_positive
-from .conditions import (
-    performance_condition_dual,
-)
 from .exceptions import InfeasibleDesignError
 from .lmi import DEFAULT_MARGIN, SolveInfo, bmat, solve, symmetrize
 
@@ -33,6 +30,7 @@ from ._design_common import (
     iterate,
     norm_bound,
     plain_options,
+    prop4_dual_lmi,
     solve_verified,
 )
 from ._polydata import CERTIFICATE_NORM_BOUND, PolytopeData, zero_dynamics_hint
@@ -98,7 +96,7 @@ def initial_design(
     check_positive("eps1", eps1)
     s = PolytopeData(poly, n_samples, seed)
     n, m, p = dims(s)
-    B, C, D = s.plant.B, s.plant.C, s.plant.D
+    C = s.plant.C
     G0 = as_matrix("G", np.eye(m) * G if np.ndim(G) == 0 else G, (m, m))
 
     # Controller: Proposition 4 in (P_s, Y = K P_s, scale) for G = scale * G0, largest scale <= 1.
@@ -106,11 +104,10 @@ def initial_design(
     Y = cp.Variable((m, n))
     scale = cp.Variable()
     cons = [Ps >> margin * np.eye(n), scale <= 1.0, scale >= 0.0]
-    for A in s.vertices:
-        CPs = C @ Ps - D @ Y if output == "paper" else C @ Ps
-        Dcl = D @ G0 * scale if output == "paper" else np.zeros((p, m))
-        M = performance_condition_dual(A @ Ps - B @ Y, B @ G0 * scale, CPs, Dcl, Ps, alpha, eps)
-        cons.append(M >> margin * np.eye(n + m + p))
+    cons += [
+        prop4_dual_lmi(A, s.plant, Ps, Y, G0 * scale, alpha, eps, output, margin)
+        for A in s.vertices
+    ]
     info = solve(cp.Problem(cp.Maximize(scale), cons), solver=solver, solver_options=solver_options)
     if not info.optimal or scale.value is None or float(scale.value) <= 1e-9:
         raise InfeasibleDesignError(
