@@ -17,7 +17,7 @@ if TYPE_CHECKING:
     pass
 from ._polydata import CERTIFICATE_NORM_BOUND, MARGIN_TRIES, PolytopeData
 from .conditions import performance_condition_dual
-from .design_check import all_passed, worst
+from .design_check import all_passed
 from .design_result import IterationRecord
 
 __all__ = [
@@ -113,8 +113,8 @@ def iterate(
                 break
             state = new
             history.append(
-                IterationRecord(
-                    i, beta_new, new[0], info.solve_time, info.compile_time, worst(checks)
+                IterationRecord.of(
+                    i, beta_new, new[0], checks, info.solve_time, info.compile_time, info.status
                 )
             )
             bar.set_postfix(beta=f"{beta_new:.5g}")

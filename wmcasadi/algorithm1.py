@@ -28,7 +28,7 @@ from ._design_common import (
 )
 from ._polydata import CERTIFICATE_NORM_BOUND, PolytopeData
 from .analysis import detection_gain
-from .design_check import all_passed, verify_design, worst
+from .design_check import all_passed, verify_design
 from .design_lmis import (
     he,
 )
@@ -153,7 +153,7 @@ def design_watermark_gain(
     checks = check(G_cur, Q_cur, Ps_cur, beta_cur)
     if not all_passed(checks):
         raise InfeasibleDesignError("the starting point of Algorithm 1 failed its check")
-    history = [IterationRecord(0, beta_cur, G_cur, 0.0, 0.0, worst(checks))]
+    history = [IterationRecord.of(0, beta_cur, G_cur, checks)]
     message = "iteration limit reached"
 
     def step(state: tuple[Any, ...]) -> tuple[tuple[Any, ...], SolveInfo] | None:

@@ -36,7 +36,7 @@ from ._design_common import (
 from ._polydata import CERTIFICATE_NORM_BOUND, PolytopeData, zero_dynamics_hint
 from .algorithm1 import design_watermark_gain as design_watermark_gain
 from .analysis import detection_gain, performance_gain
-from .design_check import all_passed, verify_design, worst
+from .design_check import all_passed, verify_design
 from .design_lmis import (
     Linearisation,
     PlainLinearisation,
@@ -183,13 +183,13 @@ def initial_design(
         matrices={"Q": Q, "P_s": Ps_v, "R": Rv},
         verification=checks,
         history=(
-            IterationRecord(
+            IterationRecord.of(
                 0,
                 beta.value,
                 G_used,
+                checks,
                 info.solve_time + info_L.solve_time,
                 info.compile_time + info_L.compile_time,
-                worst(checks),
             ),
         ),
         success=ok,
@@ -343,7 +343,7 @@ def codesign(
     checks = check(K0, L0, G0, P0m, Q0, beta_start)
     if not all_passed(checks):
         raise InfeasibleDesignError("the starting point of Algorithm 2 failed its check")
-    history = [IterationRecord(0, beta_start, G0, 0.0, 0.0, worst(checks))]
+    history = [IterationRecord.of(0, beta_start, G0, checks)]
 
     def step(state: tuple[Any, ...]) -> tuple[tuple[Any, ...], SolveInfo] | None:
         Gc, Qc, Pc, _, _, Kc, Lc = state

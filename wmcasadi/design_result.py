@@ -43,6 +43,10 @@ class IterationRecord:
         Seconds spent by the solver and by cvxpy for this iterate.
     worst_eig : float
         Smallest eigenvalue of the independent check of the original conditions.
+    worst_by_condition : dict of str to float
+        That smallest eigenvalue per condition (detection, performance, observer, controller).
+    status : str
+        Solver status of the iterate (``"start"`` for iteration 0).
     """
 
     iteration: int
@@ -51,6 +55,32 @@ class IterationRecord:
     solve_time: float
     compile_time: float
     worst_eig: float
+    worst_by_condition: dict[str, float] = field(default_factory=dict)
+    status: str = "start"
+
+    @classmethod
+    def of(
+        cls,
+        iteration: int,
+        beta: float,
+        G: FloatArray,
+        checks: dict[str, Verification],
+        solve_time: float = 0.0,
+        compile_time: float = 0.0,
+        status: str = "start",
+    ) -> IterationRecord:
+        """Record an accepted iterate with its independent checks."""
+        by = {k: float(v.worst) for k, v in checks.items()}
+        return cls(
+            iteration,
+            float(beta),
+            np.asarray(G),
+            float(solve_time),
+            float(compile_time),
+            float(min(by.values(), default=np.inf)),
+            by,
+            status,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary."""
@@ -61,6 +91,8 @@ class IterationRecord:
             "solve_time": self.solve_time,
             "compile_time": self.compile_time,
             "worst_eig": self.worst_eig,
+            "worst_by_condition": dict(self.worst_by_condition),
+            "status": self.status,
         }
 
 
@@ -248,6 +280,8 @@ class DesignResult:
                 float(h["solve_time"]),
                 float(h["compile_time"]),
                 float(h["worst_eig"]),
+                {str(k): float(v) for k, v in h["worst_by_condition"].items()},
+                str(h["status"]),
             )
             for h in d["history"]
         )
