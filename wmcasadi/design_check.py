@@ -9,8 +9,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from ._validation import FloatArray
 from .conditions import (
     detection_system,
@@ -92,8 +90,3 @@ def _given(M: FloatArray | None) -> FloatArray:
 def all_passed(checks: dict[str, Verification]) -> bool:
     """True if every check passed."""
     return bool(checks) and all(v.passed for v in checks.values())
-
-
-def worst(checks: dict[str, Verification]) -> float:
-    """Smallest eigenvalue over all checks."""
-    return float(min((v.worst for v in checks.values()), default=np.inf))
