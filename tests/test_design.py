@@ -118,6 +118,22 @@ def test_codesign_physical_reading_with_gain_bound(robot_poly, rng):
     assert np.linalg.norm(bounded.K) <= 25.0 + 1e-6
 
 
+def test_codesign_observer_gain_bound(robot_poly, rng):
+    d = wm.codesign(robot_poly, alpha=4.0, L_max=1.2, K_max=15.0, progress=False)
+    assert d.success and d.beta / 4.0 >= 0.99
+    assert np.linalg.norm(d.L, 2) <= 1.2 * (1 + 1e-6)
+    assert np.linalg.norm(d.K, 2) <= 15.0 * (1 + 1e-6)
+    assert d.verification["gain bounds"].passed
+    _monotone(d)
+    _independent_check(robot_poly, d, rng, n_fresh=100)
+
+
+def test_algorithm1_rejects_uncertified_rate(robot_poly):
+    g = PAPER_INITIAL_GAINS
+    with pytest.raises(wm.InvalidInputError, match="exceeds the largest certified rate"):
+        wm.design_watermark_gain(robot_poly, g.K, g.L, alpha=4.0, eps1=0.9, progress=False)
+
+
 def test_algorithm1_from_paper_initial_gains(robot_poly, rng):
     g = PAPER_INITIAL_GAINS
     d = wm.design_watermark_gain(robot_poly, g.K, g.L, alpha=4.0, progress=False)
@@ -184,6 +200,18 @@ def test_save_load_round_trip_and_tamper(robot_poly, tmp_path):
     (tmp_path / "t.json").write_text(json.dumps(doc))
     with pytest.raises(wm.FileFormatError, match="checksum"):
         wm.DesignResult.load(tmp_path / "t.json")
+    # the digest only guards against accidents: a forged file with a recomputed digest loads,
+    # and the re-verification on the polytope is what exposes it
+    assert all(v.passed for v in e.reverify(robot_poly).values())
+    from wmcasadi.design_result import _digest
+
+    doc["sha256"] = _digest(json.dumps(doc["design"], sort_keys=True, allow_nan=False))
+    (tmp_path / "f.json").write_text(json.dumps(doc))
+    forged = wm.DesignResult.load(tmp_path / "f.json")
+    assert forged.beta == 2 * d.beta and not forged.reverify(robot_poly)["detection"].passed
+    other = wm.JacobianPolytope.from_box(wm.plants.single_link_robot(k=0.5), -INF4, INF4)
+    with pytest.raises(wm.FileFormatError, match="another plant or polytope"):
+        e.reverify(other)
     (tmp_path / "m.json").write_text(path.read_text()[:-50])
     with pytest.raises(wm.FileFormatError, match="cannot read"):
         wm.DesignResult.load(tmp_path / "m.json")

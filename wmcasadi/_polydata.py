@@ -4,6 +4,7 @@ the analysis and design modules.
 
 from __future__ import annotations
 
+import hashlib
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -40,6 +41,21 @@ class PolytopeData:
         self.samples = self.plant.jacobians(X)
         self.n_samples = int(n_samples)
         self.seed = seed
+
+    @property
+    def fingerprint(self) -> str:
+        """SHA-256 of plant matrices, box and vertices: ties a design to its polytope."""
+        h = hashlib.sha256(self.plant.name.encode())
+        for M in (
+            self.plant.B,
+            self.plant.C,
+            self.plant.D,
+            self.poly.lower,
+            self.poly.upper,
+            self.vertices,
+        ):
+            h.update(np.ascontiguousarray(M, dtype=np.float64).tobytes())
+        return h.hexdigest()
 
     def plant_matrices(self, B: Any, C: Any, D: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
         n = self.plant.n_states

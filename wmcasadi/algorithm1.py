@@ -12,8 +12,8 @@ from ._validation import FloatArray, as_matrix
 from .conditions import (
     detection_system,
 )
-from .exceptions import InfeasibleDesignError
-from .lmi import DEFAULT_MARGIN, SolveInfo, solve, symmetrize
+from .exceptions import InfeasibleDesignError, InvalidInputError
+from .lmi import DEFAULT_MARGIN, SolveInfo, failure_reason, is_infeasible, solve, symmetrize
 
 if TYPE_CHECKING:
     from .polytope import JacobianPolytope
@@ -80,10 +80,24 @@ def design_watermark_gain(
     K_ = as_matrix("K", K, (m, n))
     L_ = as_matrix("L", L, (n, p))
     G0 = as_matrix("G_init", np.eye(m) * G_init if np.ndim(G_init) == 0 else G_init, (m, m))
-    rates = contraction_rates(poly, K=K_, L=L_, n_samples=n_samples, seed=seed, solver=solver)
+    rates = contraction_rates(
+        poly,
+        K=K_,
+        L=L_,
+        margin=margin,
+        n_samples=n_samples,
+        seed=seed,
+        solver=solver,
+        solver_options=solver_options,
+    )
     if not rates.success or rates.R is None:
         raise InfeasibleDesignError(f"K, L do not satisfy Lemma 3: {rates.message}")
     eps1_v = float(eps1) if eps1 is not None else float(rates.eps1 or 0.0)
+    if eps1_v > float(rates.eps1 or 0.0):
+        raise InvalidInputError(
+            f"eps1 = {eps1_v:g} exceeds the largest certified rate {rates.eps1:.4g} of this L "
+            "(Lemma 3); leave eps1=None to use it"
+        )
     R_obs: FloatArray = rates.R
 
     Q = cp.Variable((n, n), symmetric=True)
@@ -188,6 +202,8 @@ def design_watermark_gain(
         success=all_passed(checks_f),
         message=note + message,
         options=plain_options(
+            plant=s.plant.name,
+            polytope=s.fingerprint,
             alpha=alpha,
             iterations=iterations,
             beta0=beta0,
@@ -230,8 +246,8 @@ def _watermark_start(
     info = solve(cp.Problem(cp.Maximize(scale), cons), solver=solver, solver_options=solver_options)
     if not info.optimal or scale.value is None or float(scale.value) <= 1e-9:
         raise InfeasibleDesignError(
-            f"Proposition 4 with this K is infeasible (status {info.status!r}) for every G: "
-            f"increase alpha (now {alpha:g}) or redesign K"
+            f"Proposition 4 with this K is {failure_reason(info)} for every multiple of G_init"
+            + (f": increase alpha (now {alpha:g}) or redesign K" if is_infeasible(info) else "")
         )
     sc = float(scale.value)
     G = G0 * sc if sc < 1 - 1e-6 else G0

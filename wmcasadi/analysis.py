@@ -26,7 +26,15 @@ from .conditions import (
     upper_gain_condition,
 )
 from .exceptions import CertificateError
-from .lmi import DEFAULT_MARGIN, VERIFY_FRACTION, SolveInfo, solve, verify
+from .lmi import (
+    DEFAULT_MARGIN,
+    VERIFY_FRACTION,
+    SolveInfo,
+    failure_reason,
+    is_infeasible,
+    solve,
+    verify,
+)
 
 if TYPE_CHECKING:
     from .polytope import JacobianPolytope
@@ -71,22 +79,30 @@ def _optimise_gain(
     diagnostics: dict[str, Any],
     n_samples: int,
 ) -> GainCertificate:
-    """Minimise gamma in Lemma 1 (``sense="upper"``) or maximise it in Lemma 2 (``"lower"``)."""
+    """Minimise gamma in Lemma 1 (``sense="upper"``) or maximise it in Lemma 2 (``"lower"``).
+
+    The LMI is solved for the output ``(C, D) / s`` with ``s = ||[C, D]||_2``: gamma and the
+    certificate scale exactly with ``s^2``, and the normalisation makes the absolute margin
+    mean the same on every plant. The check is made on the original ``(C, D)`` with the
+    margin scaled by ``s^2``.
+    """
     n = vertices.shape[1]
+    s2 = float(np.linalg.norm(np.hstack([C, D]), 2)) ** 2
+    Cn, Dn = C / np.sqrt(s2), D / np.sqrt(s2)
     X = cp.Variable((n, n), symmetric=True)
     gamma = cp.Variable()
     I_all = np.eye(n + B.shape[1])
 
-    def conds(A: Any, Xv: Any, g: Any) -> list[Any]:
+    def conds(A: Any, Xv: Any, g: Any, Cx: Any = C, Dx: Any = D) -> list[Any]:
         if sense == "upper":
-            return [upper_gain_condition(A, B, C, D, Xv, g, eps)]
-        return [lower_gain_condition(A, B, C, D, Xv, g)]
+            return [upper_gain_condition(A, B, Cx, Dx, Xv, g, eps)]
+        return [lower_gain_condition(A, B, Cx, Dx, Xv, g)]
 
     sign = 1.0 if sense == "upper" else -1.0  # X = P > 0 or X = Q < 0
     last: tuple[SolveInfo, Any] | None = None
     for factor in MARGIN_TRIES:
         mu = margin * factor
-        cons = [conds(A, X, gamma)[0] >> mu * I_all for A in vertices]
+        cons = [conds(A, X, gamma, Cn, Dn)[0] >> mu * I_all for A in vertices]
         cons.append(sign * X >> mu * np.eye(n))
         objective = cp.Minimize(gamma) if sense == "upper" else cp.Maximize(gamma)
         info = solve(cp.Problem(objective, cons), solver=solver, solver_options=solver_options)
@@ -99,12 +115,12 @@ def _optimise_gain(
         if not info.optimal or X.value is None or gamma.value is None:
             last = (info, None)
             break  # a larger margin will not cure infeasibility or a solver failure
-        Xv, gv = np.array(X.value), float(gamma.value)
+        Xv, gv = s2 * np.array(X.value), s2 * float(gamma.value)
         check = verify(
             functools.partial(conds, Xv=Xv, g=gv),
             vertices,
             samples,
-            margin=VERIFY_FRACTION * mu,
+            margin=VERIFY_FRACTION * mu * s2,
             constants={"P" if sense == "upper" else "-Q": sign * Xv},
             names=("Lemma 1" if sense == "upper" else "Lemma 2",),
         )
@@ -113,7 +129,13 @@ def _optimise_gain(
             break
     assert last is not None
     info, sol = last
-    opts = {**options, "margin": margin, "solver": solver, "n_samples": n_samples}
+    opts = {
+        **options,
+        "margin": margin,
+        "solver": solver,
+        "n_samples": n_samples,
+        "output_scale": float(np.sqrt(s2)),
+    }
     name = "P" if sense == "upper" else "Q"
     if sol is None:
         hint = _failure_hint(kind, info, diagnostics)
@@ -130,6 +152,8 @@ def _optimise_gain(
         return GainCertificate(
             kind, math.nan, False, msg, {name: Xv}, info, check, diagnostics, opts
         )
+    if sense == "lower":
+        gv = max(gv, 0.0)  # a negative lower bound says nothing more than 0 does
     return GainCertificate(
         kind,
         gv,
@@ -144,7 +168,8 @@ def _optimise_gain(
 
 
 def _failure_hint(kind: str, info: SolveInfo, diag: dict[str, Any]) -> str:
-    msg = f"no certificate: solver status {info.status!r} {info.message}".rstrip()
+    # the structural diagnoses below make every status expected, so they are always given
+    msg = f"no certificate: the LMI is {failure_reason(info)}"
     unstable = diag.get("unstable_vertices", [])
     if unstable and kind in ("upper", "performance"):
         msg += (
@@ -160,15 +185,18 @@ def _failure_hint(kind: str, info: SolveInfo, diag: dict[str, Any]) -> str:
                 f"{int(np.argmax(zd))} (max Re eig {zd.max():.3g}), which Q < 0 requires "
                 "whatever K, L, G are (docs/certificates.md, Sec. 5)"
             )
-        else:
-            msg += "; try a smaller state box or a different K, L (Q < 0 is required)"
+        elif is_infeasible(info):
+            msg += "; try a smaller state box" + (
+                " or a different L (Q < 0 is required)" if kind == "detection" else ""
+            )
     return msg
 
 
 def _success_message(kind: str, value: float, diag: dict[str, Any]) -> str:
     msg = f"certified {kind} gain {value:.6g}"
     zd = diag.get("zero_dynamics_abscissa")
-    if kind in ("lower", "detection") and value <= 1e-6:
+    bound = diag.get("feedthrough_bound")
+    if kind in ("lower", "detection") and value <= 1e-6 * max(bound or 0.0, 1e-300):
         msg += "; no positive lower gain is certified"
         if zd is not None and zd.max() >= -1e-9:
             msg += (
@@ -176,27 +204,37 @@ def _success_message(kind: str, value: float, diag: dict[str, Any]) -> str:
                 f"{int(np.argmax(zd))} (max Re eig {zd.max():.3g}; docs/certificates.md, "
                 "Sec. 5)"
             )
-    bound = diag.get("feedthrough_bound")
-    if kind in ("lower", "detection") and bound is not None:
-        if value >= bound - 1e-4 * max(1.0, abs(bound)):
-            msg += f"; pinned at the feedthrough bound lambda_min(D'D) = {bound:.6g}" + (
-                " (of G'D'DG): K and L do not change this certificate"
-                if kind == "detection"
-                else ""
-            )
-    if kind == "performance" and bound is not None and value <= bound + 1e-4 * max(1.0, bound):
-        msg += f"; equal to the feedthrough floor lambda_max(G'D'DG) = {bound:.6g}"
+    if kind in ("lower", "detection") and bound and abs(value - bound) <= 1e-4 * bound:
+        which = "lambda_min(G'D'DG)" if kind == "detection" else "lambda_min(D'D)"
+        msg += f"; pinned at the feedthrough bound {which} = {bound:.6g}" + (
+            ": K and L cannot raise this certificate" if kind == "detection" else ""
+        )
+    if kind in ("upper", "performance") and bound and abs(value - bound) <= 1e-4 * bound:
+        which = "lambda_max(G'D'DG)" if kind == "performance" else "lambda_max(D'D)"
+        msg += f"; equal to the feedthrough floor {which} = {bound:.6g}"
     return msg
 
 
-def _remark2(kind: str, Dbar: FloatArray, options: dict[str, Any]) -> GainCertificate:
+def _remark2(kind: str, Dbar: FloatArray, bound: float, options: dict[str, Any]) -> GainCertificate:
+    if kind == "detection":
+        G = options["G"]
+        why = (
+            f"the feedthrough D G is rank deficient (lambda_min(G'D'DG) = {bound:.3g})"
+            + (" because G is singular" if np.linalg.matrix_rank(G) < G.shape[0] else "")
+            + ", so beta = 0: use an invertible G and an output with a direct channel"
+        )
+    else:
+        why = (
+            f"the feedthrough is rank deficient (lambda_min(D'D) = {bound:.3g}), so the "
+            "incremental lower gain is 0: give the output a direct channel from the input "
+            "(relative degree 0)"
+        )
     return GainCertificate(
         kind,
         0.0,
         True,
-        "Remark 2: the feedthrough is rank deficient (lambda_min(D'D) = 0), so the incremental "
-        "lower gain is 0: give the output a direct channel from the input (relative degree 0)",
-        diagnostics={"feedthrough_bound": 0.0},
+        "Remark 2: " + why,
+        diagnostics={"feedthrough_bound": bound},
         options=options,
     )
 
@@ -428,8 +466,18 @@ def _gain_on(
         "n_vertices": int(len(V)),
     }
     options = {**inputs, "seed": s.seed}
-    if sense == "lower" and diag["feedthrough_bound"] <= 1e-12:
-        return _remark2(kind, D, options)
+    scale2 = float(np.linalg.norm(np.hstack([C, D]), 2)) ** 2
+    if scale2 == 0.0:  # the output is identically zero
+        return GainCertificate(
+            kind,
+            0.0,
+            True,
+            "C = 0 and D = 0: the output is zero, so is the gain",
+            diagnostics=diag,
+            options=options,
+        )
+    if sense == "lower" and diag["feedthrough_bound"] <= 1e-12 * scale2:
+        return _remark2(kind, D, diag["feedthrough_bound"], options)
     if sense == "lower" and D.shape[0] == D.shape[1]:
         # with D square and invertible, Q < 0 needs the zero dynamics A - B D^-1 C to be
         # contracting (docs/certificates.md, Sec. 5); for Prop. 3 they do not depend on K, L, G

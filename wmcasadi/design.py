@@ -19,8 +19,17 @@ import cvxpy as cp
 import numpy as np
 
 from ._validation import FloatArray, as_matrix, check_positive
+from .conditions import performance_system, upper_gain_condition
 from .exceptions import InfeasibleDesignError
-from .lmi import DEFAULT_MARGIN, SolveInfo, bmat, solve, symmetrize
+from .lmi import (
+    DEFAULT_MARGIN,
+    SolveInfo,
+    bmat,
+    failure_reason,
+    is_infeasible,
+    solve,
+    symmetrize,
+)
 
 if TYPE_CHECKING:
     from .polytope import JacobianPolytope
@@ -35,8 +44,8 @@ from ._design_common import (
 )
 from ._polydata import CERTIFICATE_NORM_BOUND, PolytopeData, zero_dynamics_hint
 from .algorithm1 import design_watermark_gain as design_watermark_gain
-from .analysis import detection_gain, performance_gain
-from .design_check import all_passed, verify_design
+from .analysis import detection_gain
+from .design_check import all_passed, gain_bound_check, verify_design
 from .design_lmis import (
     Linearisation,
     PlainLinearisation,
@@ -110,11 +119,13 @@ def initial_design(
     ]
     info = solve(cp.Problem(cp.Maximize(scale), cons), solver=solver, solver_options=solver_options)
     if not info.optimal or scale.value is None or float(scale.value) <= 1e-9:
-        raise InfeasibleDesignError(
-            f"Proposition 4 is infeasible (status {info.status!r}) even with G scaled to 0: no "
-            f"state feedback K makes the loop meet alpha = {alpha:g} on this polytope; increase "
-            "alpha, shrink the state box, or check that (A_x, B) is stabilisable at every vertex"
-        )
+        if is_infeasible(info) or info.optimal:
+            raise InfeasibleDesignError(
+                f"Proposition 4 is infeasible even with G scaled to 0: no state feedback K makes "
+                f"the loop meet alpha = {alpha:g} on this polytope; increase alpha, shrink the "
+                "state box, or check that (A_x, B) is stabilisable at every vertex"
+            )
+        raise InfeasibleDesignError(f"Proposition 4 (initial K) is {failure_reason(info)}")
     s_opt = float(scale.value)
     K = np.asarray(Y.value) @ np.linalg.inv(np.asarray(Ps.value))
     G_used = G0 * s_opt if s_opt < 1.0 - 1e-6 else G0
@@ -131,11 +142,12 @@ def initial_design(
         solver_options=solver_options,
     )
     if not info_L.optimal or W.value is None:
-        raise InfeasibleDesignError(
-            f"Lemma 3 (eq. obsv2) is infeasible at rate eps1 = {eps1:g} (status "
-            f"{info_L.status!r}): lower eps1, shrink the state box, or check detectability of "
-            "(A_x, C) at every vertex"
-        )
+        if is_infeasible(info_L):
+            raise InfeasibleDesignError(
+                f"Lemma 3 (eq. obsv2) is infeasible at rate eps1 = {eps1:g}: lower eps1, shrink "
+                "the state box, or check detectability of (A_x, C) at every vertex"
+            )
+        raise InfeasibleDesignError(f"Lemma 3 (initial L) is {failure_reason(info_L)}")
     Rv = np.asarray(R.value)
     L = np.linalg.solve(Rv, np.asarray(W.value))
     gains = Gains(K, L, G_used, name="initial")
@@ -195,6 +207,8 @@ def initial_design(
         success=ok,
         message=note + ("all original conditions verified" if ok else "independent check FAILED"),
         options=plain_options(
+            plant=s.plant.name,
+            polytope=s.fingerprint,
             alpha=alpha,
             eps=eps,
             eps1=eps1,
@@ -238,9 +252,9 @@ def codesign(
     Parameters
     ----------
     K_max, L_max : float, optional
-        Bounds on the Frobenius norms of K and of L (``||L|| <= ||W|| / lambda_min(-Q)``);
-        useful with ``output="physical"``, where alpha no longer caps G and a high-gain K can
-        buy a large G.
+        Bounds on the spectral norms ``||K||_2`` and ``||L||_2`` (``L = Q^-1 W``: a
+        convex-concave bound, docs/codesign.md); useful with ``output="physical"``, where alpha
+        no longer caps G and a high-gain K can buy a large G. Checked on every iterate.
     Other parameters as in :func:`initial_design` and :func:`design_watermark_gain`.
     """
     alpha = check_design_args(alpha, output)
@@ -261,26 +275,14 @@ def codesign(
     n, m, p = dims(s)
     B, C, D = s.plant.B, s.plant.C, s.plant.D
     K0, L0, G0 = init.K, init.L, init.G
-    for name, limit, val in (("K_max", K_max, K0), ("L_max", L_max, L0)):
-        if limit is not None and np.linalg.norm(val) > limit:
-            raise InfeasibleDesignError(
-                f"the initial design has ||{name[0]}||_F = {np.linalg.norm(val):.3g} > {name} = "
-                f"{limit:g}; raise {name} or lower eps1/alpha"
-            )
-    P0 = performance_gain(
-        poly,
-        K0,
-        G0,
-        eps=eps,
-        output=output,
-        margin=margin,
-        n_samples=n_samples,
-        seed=seed,
-        solver=solver,
-    )
-    if not P0.success or P0.value > alpha:
-        raise InfeasibleDesignError(f"Proposition 4 (P-form) failed at the start: {P0.message}")
+    P0m = _p_form_start(s, K0, G0, alpha, eps, output, margin, solver, solver_options)
     Q0, L0, beta_start, eps1_used = _codesign_start(s, K0, G0, eps1, margin, solver, solver_options)
+    start_bounds = gain_bound_check(K0, L0, K_max, L_max)
+    if not start_bounds.passed:
+        raise InfeasibleDesignError(
+            f"the starting K, L violate the bounds ({start_bounds.describe()}); raise "
+            "K_max / L_max, or lower alpha or eps1"
+        )
     if beta_start < beta0:
         raise InfeasibleDesignError(
             f"the initial design certifies beta = {beta_start:.3g} < beta0 = {beta0:g}"
@@ -297,7 +299,7 @@ def codesign(
     split4, split3 = SplitParams.new(), SplitParams.new()
     lin_T4, lin_S3 = Linearisation(m, n + m), Linearisation(m, n + m)
     lin_N3 = PlainLinearisation(p, n + m)
-    q_min = cp.Parameter(pos=True, value=1.0)
+    Q_lin, QQ_lin = cp.Parameter((n, n), symmetric=True), cp.Parameter((n, n), symmetric=True)
     bound = cp.Parameter(pos=True, value=CERTIFICATE_NORM_BOUND)
     mu = cp.Parameter(nonneg=True, value=margin)  # raised if an iterate fails its check
     cons = [P >> mu * np.eye(n), -Q >> mu * np.eye(n)]
@@ -307,9 +309,11 @@ def codesign(
         cons.append(detection_ccp(A, B, C, D, Q, W, Y, beta, mu, split3, lin_S3, lin_N3) >> 0)
         cons.append(observer_rate_lmi(A, C, Q, W, eps1_used, mu) >> 0)
     if K_max is not None:
-        cons.append(cp.norm(K, "fro") <= K_max)
+        cons.append(cp.sigma_max(K) <= K_max)
     if L_max is not None:
-        cons += [-Q >> q_min * np.eye(n), cp.norm(W, "fro") <= L_max * q_min]
+        # W W' <= L_max^2 lin(Q Q) <= L_max^2 Q^2, so ||Q^-1 W||_2 <= L_max; exact at Q_lin
+        lin = Q @ Q_lin + Q_lin @ Q - QQ_lin
+        cons.append(symmetrize(bmat([[L_max**2 * lin, W], [W.T, np.eye(p)]])) >> 0)
     problem = cp.Problem(cp.Maximize(beta), cons)
     C0 = np.hstack([C, np.zeros((p, m))])
 
@@ -322,7 +326,7 @@ def codesign(
         bx: float,
         mu_used: float = margin,
     ) -> dict[str, Any]:
-        return verify_design(
+        checks = verify_design(
             s,
             K=Kx,
             L=Lx,
@@ -337,8 +341,10 @@ def codesign(
             margin=mu_used,
             P=Px,
         )
+        if K_max is not None or L_max is not None:
+            checks["gain bounds"] = gain_bound_check(Kx, Lx, K_max, L_max)
+        return checks
 
-    P0m = P0.matrices["P"]
     bound.value = norm_bound(P0m, Q0)
     checks = check(K0, L0, G0, P0m, Q0, beta_start)
     if not all_passed(checks):
@@ -357,7 +363,7 @@ def codesign(
         split3.set(t3)
         lin_S3.set(X3, Y0, t3, +1.0)
         lin_N3.set(C0 + D @ Y0)
-        q_min.value = float(np.linalg.eigvalsh(-Qc)[0])
+        Q_lin.value, QQ_lin.value = Qc, symmetrize(Qc @ Qc)
 
         def extract(mu_used: float) -> tuple[Any, ...]:
             Qn = np.asarray(Q.value)
@@ -385,8 +391,15 @@ def codesign(
         verification=checks_f,
         history=tuple(history),
         success=all_passed(checks_f),
-        message=message,
+        message=(
+            f"eps1 lowered from {eps1:g} to {eps1_used:g} so that R = -Q certifies Lemma 3; "
+            if eps1_used < eps1
+            else ""
+        )
+        + message,
         options=plain_options(
+            plant=s.plant.name,
+            polytope=s.fingerprint,
             alpha=alpha,
             iterations=iterations,
             beta0=beta0,
@@ -403,6 +416,37 @@ def codesign(
             seed=seed,
         ),
     )
+
+
+def _p_form_start(
+    s: PolytopeData,
+    K: FloatArray,
+    G: FloatArray,
+    alpha: float,
+    eps: float,
+    output: str,
+    margin: float,
+    solver: str,
+    solver_options: Mapping[str, Any] | None,
+) -> FloatArray:
+    """P of Proposition 4 in P-form at the target alpha with the design margin (the form
+    Algorithm 2 iterates on), for the initial K, G."""
+    n, m, _ = dims(s)
+    B, C, D = s.plant.B, s.plant.C, s.plant.D
+    P = cp.Variable((n, n), symmetric=True)
+    cons = [P >> margin * np.eye(n), P << CERTIFICATE_NORM_BOUND * np.eye(n)]
+    for A in s.vertices:
+        Ab, Bb, Cb, Db = performance_system(A, B, C, D, K, G, output=output)
+        cons.append(upper_gain_condition(Ab, Bb, Cb, Db, P, alpha, eps) >> margin * np.eye(n + m))
+    info = solve(
+        cp.Problem(cp.Minimize(cp.trace(P)), cons), solver=solver, solver_options=solver_options
+    )
+    if not info.optimal or P.value is None:
+        raise InfeasibleDesignError(
+            f"Proposition 4 (P-form) at the start of Algorithm 2 is {failure_reason(info)}; "
+            "raise alpha or lower G_init"
+        )
+    return np.asarray(P.value)
 
 
 def _codesign_start(

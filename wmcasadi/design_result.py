@@ -1,8 +1,11 @@
 """The frozen result of a design (initial design, Algorithm 1, Algorithm 2) and its file format.
 
 Files are JSON (data, never code) with a SHA-256 of their content: a malformed, truncated or
-edited file is refused with :class:`~wmcasadi.FileFormatError`. Floats are written with
-Python's shortest round-trip repr, so save and load are bit-identical.
+accidentally edited file is refused with :class:`~wmcasadi.FileFormatError`. The digest is
+not a signature (anyone can recompute it), so a loaded design is only *trusted* after
+:meth:`DesignResult.reverify`, which re-runs the eigenvalue checks of the original conditions
+on the polytope the design was made for. Floats are written with Python's shortest
+round-trip repr, so save and load are bit-identical.
 """
 
 from __future__ import annotations
@@ -194,6 +197,43 @@ class DesignResult:
             )
         lines += [f"  {k}: {v.describe()}" for k, v in self.verification.items()]
         return "\n".join(lines)
+
+    def reverify(
+        self, poly: Any, *, n_samples: int = 1000, seed: int = 0
+    ) -> dict[str, Verification]:
+        """Re-check this design's certificates against the original conditions on ``poly``.
+
+        Raises :class:`~wmcasadi.FileFormatError` if ``poly`` is not the polytope the design
+        was made for (plant matrices, box and vertices are compared by their SHA-256).
+        Returns the fresh checks; a design is trustworthy iff every one of them passed.
+        """
+        from ._polydata import PolytopeData
+        from .design_check import verify_design
+
+        s = PolytopeData(poly, n_samples, seed)
+        expected = self.options.get("polytope")
+        if expected is not None and expected != s.fingerprint:
+            raise FileFormatError(
+                f"this design was made for another plant or polytope "
+                f"({self.options.get('plant')!r}); build the same JacobianPolytope first"
+            )
+        mats = self.matrices
+        forms = {"P": mats["P"]} if "P" in mats else {"Ps": mats["P_s"]}
+        return verify_design(
+            s,
+            K=self.K,
+            L=self.L,
+            G=self.G,
+            beta=self.beta,
+            alpha=self.alpha,
+            eps=self.eps2,
+            eps1=self.eps1,
+            output=self.output,
+            Q=mats["Q"],
+            R=mats["R"],
+            margin=float(self.options.get("margin", 1e-6)),
+            **forms,
+        )
 
     def plot(self, **kwargs: Any) -> Any:
         """beta_i against the iteration (the paper's Fig. 3); see ``plotting.design``."""

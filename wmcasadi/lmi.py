@@ -41,6 +41,9 @@ __all__ = [
 DEFAULT_MARGIN = 1e-6
 #: The independent check accepts lambda_min >= VERIFY_FRACTION * margin.
 VERIFY_FRACTION = 0.1
+#: Computed eigenvalues are lowered by this times k * eps * ||M||_2 (k the size) before the
+#: comparison, a bound on the floating-point error of ``eigvalsh``.
+EIG_ERROR_FACTOR = 10.0
 
 Matrix = Any  # numpy array or cvxpy expression
 LMIFunction = Callable[[FloatArray], Sequence[Matrix]]
@@ -140,8 +143,9 @@ def solve(
 ) -> SolveInfo:
     """Solve ``problem`` and return its :class:`SolveInfo`; never raises on solver failure.
 
-    With no ``solver_options``, an ``optimal_inaccurate`` end is retried with the settings of
-    :data:`FALLBACK_OPTIONS` (the status must then be ``optimal`` in its own right).
+    With no ``solver_options``, an ``optimal_inaccurate`` end or a solver failure is retried
+    with the settings of :data:`FALLBACK_OPTIONS` (the status must then be ``optimal`` in its
+    own right).
     """
     tries = [dict(solver_options or {})]
     if solver_options is None:
@@ -152,7 +156,7 @@ def solve(
         info = _solve_once(problem, solver, opts)
         compile_time += info.compile_time
         solve_time += info.solve_time
-        if info.status != cp.OPTIMAL_INACCURATE:
+        if info.status not in (cp.OPTIMAL_INACCURATE, "solver_error"):
             break
     assert info is not None
     return SolveInfo(info.status, solver, compile_time, solve_time, info.iterations, info.message)
@@ -222,6 +226,9 @@ class Verification:
     def describe(self) -> str:
         """One line for summaries."""
         word = "passed" if self.passed else "FAILED"
+        if self.vertex_min_eig.size == 0 and self.n_samples == 0:  # state-independent check
+            items = ", ".join(f"{k} = {v:.4g}" for k, v in self.constant_min_eig.items())
+            return f"check {word}: {items} (required >= {self.margin:g})"
         return (
             f"verification {word}: min eigenvalue {self.worst:.3e} (required >= "
             f"{self.margin:.1e}) over {self.vertex_min_eig.shape[1]} vertices and "
@@ -242,10 +249,27 @@ class Verification:
         }
 
 
+def failure_reason(info: SolveInfo) -> str:
+    """What a non-optimal status means, with the next step for the user."""
+    if info.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        return f"infeasible (status {info.status!r})"
+    if info.status in (cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE):
+        return f"unbounded (status {info.status!r})"
+    extra = f": {info.message}" if info.message else ""
+    return (
+        f"not solved (status {info.status!r}{extra}); this is not a proof of infeasibility: "
+        "adjust solver_options (max_iter, tolerances), rescale the plant, or try another solver"
+    )
+
+
+def is_infeasible(info: SolveInfo) -> bool:
+    """True for the infeasible statuses only (not for solver failures or limits)."""
+    return info.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE)
+
+
 def min_eig(M: FloatArray) -> float:
-    """Smallest eigenvalue of the symmetric part of ``M``."""
-    M = np.asarray(M, dtype=np.float64)
-    return float(np.linalg.eigvalsh(0.5 * (M + M.T))[0])
+    """Smallest eigenvalue of the symmetric part of ``M``, lowered by its rounding-error bound."""
+    return float(_min_eigs(lambda _: [M], np.zeros((1, 1, 1)))[0, 0])
 
 
 def _min_eigs(conditions: LMIFunction, As: FloatArray) -> FloatArray:
@@ -258,7 +282,11 @@ def _min_eigs(conditions: LMIFunction, As: FloatArray) -> FloatArray:
     out = []
     for M in conditions(As):
         M = np.broadcast_to(np.asarray(M, dtype=np.float64), As.shape[:1] + np.shape(M)[-2:])
-        out.append(np.linalg.eigvalsh(0.5 * (M + np.swapaxes(M, -1, -2)))[:, 0])
+        w = np.linalg.eigvalsh(0.5 * (M + np.swapaxes(M, -1, -2)))
+        # eigvalsh is backward stable: each eigenvalue is within ~k eps ||M||_2 of the exact
+        # one; subtract a generous multiple so the sign decision is rigorous
+        err = EIG_ERROR_FACTOR * M.shape[-1] * np.finfo(np.float64).eps * np.abs(w).max(axis=1)
+        out.append(w[:, 0] - err)
     return np.array(out)
 
 

@@ -120,9 +120,12 @@ def _max_rate(
     cons = [rate_condition(A, X, eps, dual=dual) >> margin * np.eye(n) for A in V]
     prob = cp.Problem(cp.Minimize(0), [*cons, X >> np.eye(n)])
 
+    statuses: list[str] = []
+
     def attempt(e: float) -> tuple[FloatArray, Any] | None:
         eps.value = e
         info = solve(prob, solver=solver, solver_options=solver_options)
+        statuses.append(info.status)
         if not info.optimal or X.value is None:
             return None
         Xv = np.array(X.value)
@@ -146,7 +149,12 @@ def _max_rate(
             None,
             None,
             solves,
-            "no verified certificate even at rate 0 (try a smaller box)",
+            "no verified certificate even at rate 0 (the LMI was "
+            + (
+                "infeasible: try a smaller box)"
+                if statuses[-1].startswith("infeasible")
+                else f"not solved, status {statuses[-1]!r}: adjust solver_options)"
+            ),
         )
     while hi - lo > rtol * max(hi, 1e-12):
         mid = 0.5 * (lo + hi)
@@ -156,7 +164,11 @@ def _max_rate(
             hi = mid
         else:
             lo, best = mid, res
-    return (lo, upper, best[0], best[1], solves, f"certified rate {lo:.6g}")
+    msg = f"certified rate {lo:.6g}"
+    failed = [st for st in statuses if st != "optimal" and not st.startswith("infeasible")]
+    if failed:  # a solver failure counts as "no certificate": sound, but say so
+        msg += f" ({len(failed)} bisection solves ended {failed[0]!r}; the rate may be higher)"
+    return (lo, upper, best[0], best[1], solves, msg)
 
 
 def _rate_check(Xv: FloatArray, e: float, dual: bool) -> Callable[[FloatArray], Sequence[Any]]:
