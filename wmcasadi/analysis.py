@@ -81,13 +81,13 @@ def _optimise_gain(
 ) -> GainCertificate:
     """Minimise gamma in Lemma 1 (``sense="upper"``) or maximise it in Lemma 2 (``"lower"``).
 
-    The LMI is solved for the output ``(C, D) / s`` with ``s = ||[C, D]||_2``: gamma and the
-    certificate scale exactly with ``s^2``, and the normalisation makes the absolute margin
-    mean the same on every plant. The check is made on the original ``(C, D)`` with the
-    margin scaled by ``s^2``.
+    For a small output, ``||[C, D]||_2 = s < 1``, the LMI is solved for ``(C, D) / s``: gamma
+    and the certificate scale exactly with ``s^2``, so the absolute margin cannot dominate a
+    small gain. The check is made on the original ``(C, D)`` with the margin scaled by
+    ``s^2``. Larger outputs are solved as they are (the margin is then relatively smaller).
     """
     n = vertices.shape[1]
-    s2 = float(np.linalg.norm(np.hstack([C, D]), 2)) ** 2
+    s2 = min(float(np.linalg.norm(np.hstack([C, D]), 2)) ** 2, 1.0)
     Cn, Dn = C / np.sqrt(s2), D / np.sqrt(s2)
     X = cp.Variable((n, n), symmetric=True)
     gamma = cp.Variable()
@@ -171,6 +171,11 @@ def _failure_hint(kind: str, info: SolveInfo, diag: dict[str, Any]) -> str:
     # the structural diagnoses below make every status expected, so they are always given
     msg = f"no certificate: the LMI is {failure_reason(info)}"
     unstable = diag.get("unstable_vertices", [])
+    if not unstable and kind in ("upper", "performance") and is_infeasible(info):
+        msg += (
+            "; every vertex is Hurwitz, but no common quadratic storage P exists on this box: "
+            "add damping or feedback, or shrink the state box"
+        )
     if unstable and kind in ("upper", "performance"):
         msg += (
             f"; the (closed-loop) Jacobian is not Hurwitz at vertex {unstable[0]} "

@@ -73,8 +73,9 @@ class GainCertificate:
 
     def summary(self) -> str:
         """Human-readable multi-line summary."""
+        reading = f" ({self.options['output']} output)" if "output" in self.options else ""
         lines = [
-            f"{self.kind} gain: {self.value:.6g} (energy), sqrt = {self.l2_gain:.6g}"
+            f"{self.kind} gain{reading}: {self.value:.6g} (energy), sqrt = {self.l2_gain:.6g}"
             f"  [{'certified' if self.success else 'NOT certified'}]",
             f"  {self.message}",
         ]

@@ -284,9 +284,15 @@ def codesign(
             "K_max / L_max, or lower alpha or eps1"
         )
     if beta_start < beta0:
+        hint = zero_dynamics_hint(poly) or (
+            "; no Q < 0 gives beta > 0: the zero dynamics A_x - B D^-1 C are Hurwitz at every "
+            "vertex but need a common contraction metric on the box (docs/certificates.md, "
+            "Sec. 5): add damping, change the output C, or shrink the box"
+            if beta_start <= 1e-9
+            else "; lower beta0 or raise alpha"
+        )
         raise InfeasibleDesignError(
-            f"the initial design certifies beta = {beta_start:.3g} < beta0 = {beta0:g}"
-            + (zero_dynamics_hint(poly) or "; lower beta0 or change alpha")
+            f"the initial design certifies beta = {beta_start:.3g} < beta0 = {beta0:g}" + hint
         )
 
     P = cp.Variable((n, n), symmetric=True)
@@ -396,7 +402,8 @@ def codesign(
             if eps1_used < eps1
             else ""
         )
-        + message,
+        + message
+        + _physical_note(beta_f, alpha, G_f, K_f, output, K_max),
         options=plain_options(
             plant=s.plant.name,
             polytope=s.fingerprint,
@@ -415,6 +422,19 @@ def codesign(
             n_samples=n_samples,
             seed=seed,
         ),
+    )
+
+
+def _physical_note(
+    beta: float, alpha: float, G: FloatArray, K: FloatArray, output: str, K_max: float | None
+) -> str:
+    """Say when the physical reading let G grow large with no bound on K."""
+    if output != "physical" or K_max is not None or beta <= 10 * alpha:
+        return ""
+    return (
+        f"; note: under the physical reading alpha does not cap G (here ||G|| = "
+        f"{np.linalg.norm(G, 2):.4g}, ||K|| = {np.linalg.norm(K, 2):.4g}): bound the gains with "
+        "K_max / L_max, since a real controller has limits"
     )
 
 

@@ -187,7 +187,8 @@ class DesignResult:
             f"  beta = {self.beta:.6g} (sqrt {math.sqrt(max(self.beta, 0)):.6g}), "
             f"alpha = {self.alpha:.6g} ({self.output} output), beta/alpha = "
             f"{self.beta / self.alpha:.4f}",
-            f"  eps1 = {self.eps1:.4g} (observer), eps2 = {self.eps2:.4g} (controller)",
+            f"  eps1 = {self.eps1:.4g} (observer), eps2 = {self.eps2:.4g} (controller): the "
+            "rates the design imposes and certifies (contraction_rates finds the largest)",
         ]
         if self.history:
             lines.append(

@@ -15,7 +15,7 @@ from ._polydata import PolytopeData, spectral_abscissa
 from ._validation import FloatArray, as_matrix
 from .certificates import RateCertificate
 from .conditions import rate_condition
-from .exceptions import CertificateError
+from .exceptions import CertificateError, InvalidInputError
 from .lmi import DEFAULT_MARGIN, VERIFY_FRACTION, solve, verify
 
 if TYPE_CHECKING:
@@ -45,7 +45,7 @@ def contraction_rates(
     ``-2 max_v max Re eig(A_cl,v)`` and stops at relative width ``rtol``.
     """
     if K is None and L is None:
-        raise ValueError("contraction_rates needs K (for eps2), L (for eps1) or both")
+        raise InvalidInputError("contraction_rates needs K (for eps2), L (for eps1) or both")
     s = PolytopeData(poly, n_samples, seed)
     B, C, _ = s.plant_matrices(None, None, None)
     n, m, p = s.plant.n_states, s.plant.n_inputs, s.plant.n_outputs
