@@ -225,3 +225,20 @@ def test_observer_certificate_for_bound_is_tighter_and_valid(robot_poly, gains):
     for A in robot_poly.vertices:  # eq. obsv2, checked here
         Ao = A - gains.L @ plant.C
         assert np.linalg.eigvalsh(Ao.T @ cert.R + cert.R @ Ao + cert.eps1 * cert.R).max() < 0
+
+
+def test_detector_threshold_never_looser_than_largest_rate():
+    """On a damped pendulum the bound-oriented R must not lose to the largest-rate R."""
+    x = ca.SX.sym("x", 2)
+    plant = wm.Plant(
+        x, ca.vertcat(x[1], -9.81 * ca.sin(x[0]) - 2.0 * x[1]), [[0], [1]], [[1, 0]], [[1]]
+    )
+    poly = wm.JacobianPolytope.from_box(plant, [-1.2, -5.0], [1.2, 5.0])
+    gains = wm.Gains(K=[[1.0, 1.0]], L=[[2.0], [3.0]], G=[[1.0]])
+    from wmcasadi.thresholds import theoretical_threshold
+
+    largest = contraction_rates(poly, L=gains.L)
+    plain = theoretical_threshold(plant.C, gains.L, largest.R, largest.eps1, 0.1, 0.05)
+    best = wm.detector_threshold(poly, gains, (0.1, 0.05))
+    assert best.threshold <= plain.threshold
+    assert best.eps1 <= largest.eps1 + 1e-12

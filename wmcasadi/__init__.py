@@ -44,10 +44,12 @@ from .noise import UniformNoise as UniformNoise
 from .plant import Plant as Plant
 from .polytope import JacobianPolytope as JacobianPolytope
 from .polytope import SchedulingParameter as SchedulingParameter
+from .rates import observer_certificate_for_bound as observer_certificate_for_bound
 from .simulate import Scenario as Scenario
 from .simulate import simulate as simulate
 from .simulate import simulate_batch as simulate_batch
 from .thresholds import TheoreticalThreshold as TheoreticalThreshold
+from .thresholds import detector_threshold as detector_threshold
 from .thresholds import empirical_threshold as empirical_threshold
 from .thresholds import observer_error_bound as observer_error_bound
 from .thresholds import theoretical_threshold as theoretical_threshold

@@ -19,15 +19,13 @@ import numpy as np
 from .attacks import ReplayAttack
 from .chaotic import ChaoticWatermark
 from .detector import ResidualEnergyDetector
-from .exceptions import CertificateError
 from .gains import Gains
 from .noise import UniformNoise
 from .paper import paper_gains
 from .plants import single_link_robot
 from .polytope import JacobianPolytope
-from .rates import observer_certificate_for_bound
 from .simulate import Scenario, simulate
-from .thresholds import TheoreticalThreshold, theoretical_threshold
+from .thresholds import TheoreticalThreshold, detector_threshold
 from .watermarks import BernoulliWatermark, GaussianWatermark, NoWatermark, Watermark
 
 __all__ = ["add_parser", "robot_threshold"]
@@ -81,14 +79,9 @@ def _watermark(name: str) -> Watermark:
 
 
 def robot_threshold(gains: Gains, noise: UniformNoise) -> TheoreticalThreshold:
-    """Theorem 1 threshold of the robot for ``gains`` (Lemma 3 certificate of L)."""
+    """Theorem 1 threshold of the robot for ``gains`` (:func:`detector_threshold`)."""
     plant = single_link_robot()
-    poly = JacobianPolytope.from_box(plant, -np.inf, np.inf)
-    w_bar, v_bar = noise.euclidean_bounds(plant.n_states, plant.n_outputs)
-    cert, _ = observer_certificate_for_bound(poly, gains.L, w_bar, v_bar)
-    if cert.R is None or cert.eps1 is None:
-        raise CertificateError(f"no Lemma 3 certificate for L: {cert.message}")
-    return theoretical_threshold(plant.C, gains.L, cert.R, cert.eps1, w_bar, v_bar)
+    return detector_threshold(JacobianPolytope.from_box(plant, -np.inf, np.inf), gains, noise)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -182,6 +182,7 @@ def observer_certificate_for_bound(
     v_bar: float,
     *,
     n_rates: int = 16,
+    rate_max: float | None = None,
     margin: float = DEFAULT_MARGIN,
     n_samples: int = 1000,
     seed: int = 0,
@@ -197,6 +198,10 @@ def observer_certificate_for_bound(
     and ``R >= I`` (an LMI in R; its value is the joint bound of eq. (5)), evaluate eq. (5) with
     :func:`wmcasadi.thresholds.observer_error_bound`, and keep the rate with the smallest
     bound. The chosen certificate passes the same independent check as every other one.
+
+    ``rate_max`` (e.g. the largest certified rate of :func:`contraction_rates`) replaces
+    the necessary bound as the top of the rate grid, so no rate is wasted where no
+    certificate exists.
 
     Returns
     -------
@@ -222,8 +227,9 @@ def observer_certificate_for_bound(
     prob = cp.Problem(cp.Minimize(t), cons)
     best: tuple[float, float, FloatArray, Any] | None = None
     solves = 0
-    # rates crowd towards the bound, where the best trade-off usually lies
-    for e in upper * (1.0 - np.geomspace(0.9, 0.002, n_rates)):
+    top = upper if rate_max is None else min(upper, float(rate_max))
+    # rates crowd towards the top, where the best trade-off usually lies
+    for e in top * (1.0 - np.geomspace(0.9, 0.002, n_rates)):
         eps.value = float(e)
         info = solve(prob, solver=solver, solver_options=solver_options)
         solves += 1

@@ -55,6 +55,69 @@ class TheoreticalThreshold:
     v_bar: float
     eps1: float
 
+    def summary(self) -> str:
+        """One line for the console."""
+        return (
+            f"Theorem 1 threshold g_n = {self.threshold:.4g} (observer-error bound "
+            f"{self.xtilde_bar:.4g}, rate eps1 = {self.eps1:.4g}, noise bounds w = "
+            f"{self.w_bar:.4g}, v = {self.v_bar:.4g})"
+        )
+
+    def to_dict(self) -> dict[str, float]:
+        """JSON-ready dictionary."""
+        return {
+            "threshold": self.threshold,
+            "xtilde_bar": self.xtilde_bar,
+            "w_bar": self.w_bar,
+            "v_bar": self.v_bar,
+            "eps1": self.eps1,
+        }
+
+
+def detector_threshold(poly: Any, gains: Any, noise: Any, **options: Any) -> TheoreticalThreshold:
+    """Theorem 1's threshold for the loop with these gains, from the best Lemma 3 certificate.
+
+    Certifies the observer gain ``gains.L`` on ``poly`` twice: at its largest rate
+    (:func:`wmcasadi.contraction_rates`) and with the R chosen for the tightest observer-error
+    bound below that rate (:func:`wmcasadi.rates.observer_certificate_for_bound`), and returns
+    the smaller of the two thresholds (docs/threshold.md).
+
+    Parameters
+    ----------
+    poly : JacobianPolytope
+        Polytope of the plant.
+    gains : Gains
+        Uses ``gains.L``.
+    noise : Noise or (w_bar, v_bar)
+        A noise model with ``euclidean_bounds`` (e.g. :class:`UniformNoise`) or the Euclidean
+        bounds themselves.
+    **options
+        Passed to both certificate functions (``margin``, ``n_samples``, ``seed``, ``solver``).
+
+    Raises
+    ------
+    CertificateError
+        If L has no Lemma 3 certificate on the polytope.
+    """
+    from .exceptions import CertificateError
+    from .rates import contraction_rates, observer_certificate_for_bound
+
+    plant = poly.plant
+    if hasattr(noise, "euclidean_bounds"):
+        w_bar, v_bar = noise.euclidean_bounds(plant.n_states, plant.n_outputs)
+    else:
+        w_bar, v_bar = (float(v) for v in noise)
+    largest = contraction_rates(poly, L=gains.L, **options)
+    if not largest.success or largest.R is None or largest.eps1 is None:
+        raise CertificateError(f"no Lemma 3 certificate for L: {largest.message}")
+    candidates = [theoretical_threshold(plant.C, gains.L, largest.R, largest.eps1, w_bar, v_bar)]
+    cert, _ = observer_certificate_for_bound(
+        poly, gains.L, w_bar, v_bar, rate_max=largest.eps1, **options
+    )
+    if cert.R is not None and cert.eps1 is not None:
+        candidates.append(theoretical_threshold(plant.C, gains.L, cert.R, cert.eps1, w_bar, v_bar))
+    return min(candidates, key=lambda t: t.threshold)
+
 
 def observer_error_bound(L: Any, R: Any, eps1: float, w_bar: float, v_bar: float) -> float:
     """ISS ultimate bound xtilde_bar of the observer error (docs/threshold.md, eq. (5)).

@@ -37,12 +37,17 @@ def plot_beta_history(design: DesignResult, *, ax: Any = None) -> tuple[Any, Any
     return fig, ax
 
 
-def plot_tradeoff(result: TradeoffResult, *, ax: Any = None) -> tuple[Any, Any]:
-    """Certified beta against alpha, with the line beta = alpha (the feedthrough cap)."""
+def plot_tradeoff(
+    result: TradeoffResult, *, ax: Any = None, label: str | None = None
+) -> tuple[Any, Any]:
+    """Certified beta against alpha; on new axes also the line beta = alpha (the cap of the
+    paper's output reading). Pass ``ax`` to overlay another curve."""
+    new = ax is None
     fig, ax = _axes(ax)
-    ax.plot(result.alphas, result.betas, "o-", label=r"certified $\beta$ (co-design)")
-    a = np.linspace(0, float(np.nanmax(result.alphas)), 50)
-    ax.plot(a, a, "k--", lw=0.8, label=r"$\beta = \alpha$")
+    ax.plot(result.alphas, result.betas, "o-", label=label or r"certified $\beta$ (co-design)")
+    if new:
+        a = np.linspace(0, float(np.nanmax(result.alphas)), 50)
+        ax.plot(a, a, "k--", lw=0.8, label=r"$\beta = \alpha$")
     ax.set_xlabel(r"$\alpha$ (performance loss bound)")
     ax.set_ylabel(r"$\beta$ (detection index)")
     ax.legend()
