@@ -59,8 +59,21 @@ def test_gains_file_and_figures(capsys, tmp_path):
     assert (tmp_path / "figs" / "result.npz").exists()
 
 
-def test_bad_setting_is_refused(capsys):
+def test_bad_setting_is_refused(capsys, monkeypatch):
     from wmcasadi.exceptions import InvalidInputError
 
+    # one line on stderr and exit code 2 for a user ...
+    assert main(["simulate", "--attack-start", "120"]) == 2
+    assert "not before the end" in capsys.readouterr().err
+    # ... and the exception itself with WMCASADI_TRACEBACK=1
+    monkeypatch.setenv("WMCASADI_TRACEBACK", "1")
     with pytest.raises(InvalidInputError, match="not before the end"):
         main(["simulate", "--attack-start", "120"])
+
+
+def test_replay_lag_option(capsys):
+    assert (
+        main(["simulate", "--t-final", "40", "--attack-start", "20", "--lag", "20", "--json"]) == 0
+    )
+    out = json.loads(capsys.readouterr().out)
+    assert out["attack_start"] == 20.0

@@ -116,3 +116,13 @@ def test_x_must_be_symbolic():
     x = ca.SX.sym("x", 2)
     with pytest.raises(wm.InvalidInputError, match="purely symbolic"):
         wm.Plant(2 * x, -x, [[0], [1]], [[1, 0]], [[1]])
+
+
+def test_f_given_as_a_list_of_sx():
+    x = ca.SX.sym("x", 2)
+    p = wm.Plant(x, [x[1], -ca.sin(x[0])], [[0], [1]], [[1, 0]], [[1]])
+    assert p.jacobian([0.0, 0.0])[1, 0] == pytest.approx(-1.0)
+
+
+def test_plotting_is_reachable_lazily():
+    assert hasattr(wm.plotting, "plot_detector") and hasattr(wm.plotting, "plot_beta_history")

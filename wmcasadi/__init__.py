@@ -63,3 +63,12 @@ from .watermarks import SampledWatermark as SampledWatermark
 from .watermarks import Watermark as Watermark
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str) -> object:
+    # wm.plotting without importing matplotlib on ``import wmcasadi``
+    if name == "plotting":
+        import importlib
+
+        return importlib.import_module(".plotting", __name__)
+    raise AttributeError(f"module 'wmcasadi' has no attribute {name!r}")

@@ -45,13 +45,20 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--gains",
         default="paper-opt",
-        help="paper-initial, paper-opt (default) or a JSON file (Gains.save or a design)",
+        help="paper-initial, paper-opt (default) or a JSON file (Gains.save or a design) "
+        "with gains for the robot (this command simulates the robot only)",
     )
     p.add_argument("--seed", type=int, default=0, help="noise/watermark seed (default 0)")
     p.add_argument("--out", type=Path, default=None, help="directory for figures and the result")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--t-final", type=float, default=100.0, help="horizon in s (default 100)")
     p.add_argument("--attack-start", type=float, default=70.0, help="replay start (default 70)")
+    p.add_argument(
+        "--lag",
+        type=float,
+        default=None,
+        help="replay lag T, y^a(t) = y(t - T) (default: the attack start, recording from 0)",
+    )
     p.add_argument("--attack-input", type=float, default=0.0, help="offset added to u^a")
     p.add_argument("--window", type=float, default=2.0, help="detector window sigma (default 2)")
     p.add_argument("--noise", type=float, default=0.05, help="noise bound per component")
@@ -99,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         t_final=args.t_final,
         dt=args.dt,
         watermark=_watermark(args.watermark),
-        attack=ReplayAttack(args.attack_start, input_offset=args.attack_input),
+        attack=ReplayAttack(args.attack_start, lag=args.lag, input_offset=args.attack_input),
         detector=ResidualEnergyDetector(window=args.window, threshold=threshold),
         noise=noise,
         rtol=args.rtol,

@@ -75,6 +75,9 @@ class SolverSettings:
             "abstol": self.atol,
             "reltol": self.rtol,
             "max_num_steps": self.max_num_steps,
+            # failures are reported by simulate() with the time and the state; SUNDIALS' own
+            # per-step warnings would repeat thousands of times across the chained restarts
+            "disable_internal_warnings": True,
         }
         if self.method == "adams":
             opts["linear_multistep_method"] = "adams"

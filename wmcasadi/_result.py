@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._validation import FloatArray
-from .exceptions import FileFormatError
+from .exceptions import FileFormatError, InvalidInputError
 
 __all__ = ["SimulationResult"]
 
@@ -121,10 +121,32 @@ class SimulationResult:
         return float(self.g[sel].max()) if sel.any() else float("nan")
 
     def detection_index(
-        self, before: tuple[float, float] = (20.0, 69.0), after: tuple[float, float] = (70.0, 100.0)
+        self,
+        before: tuple[float, float] | None = None,
+        after: tuple[float, float] | None = None,
     ) -> float:
-        """Paper's D = max g on ``after`` / max g on ``before`` (ERRATA 8)."""
-        return self.max_g(*after) / self.max_g(*before)
+        """Paper's D = max g on ``after`` / max g on ``before`` (ERRATA 8).
+
+        Defaults: the paper's ``(20, 69)`` and ``(70, 100)`` for its protocol; otherwise
+        ``(window, attack_start)`` and ``(attack_start, t_final)``. An empty window raises.
+        """
+        t_final = float(self.t[-1])
+        start = self.attack_start
+        if before is None or after is None:
+            if start == 70.0 and t_final == 100.0:
+                before, after = before or (20.0, 69.0), after or (70.0, 100.0)
+            elif start is None:
+                raise InvalidInputError("detection_index needs an attack (attack_start is None)")
+            else:
+                window = float(self.settings.get("detector", {}).get("window", 0.0))
+                before, after = before or (window, start), after or (start, t_final)
+        values = self.max_g(*before), self.max_g(*after)
+        if not all(np.isfinite(values)):
+            raise InvalidInputError(
+                f"detection_index: no sample of g in before={before} or after={after} "
+                f"(the run covers [0, {t_final:g}] s)"
+            )
+        return values[1] / values[0]
 
     def summary(self) -> str:
         """One paragraph for the console."""

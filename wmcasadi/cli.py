@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
+
+from .exceptions import WmcasadiError
 
 __all__ = ["main"]
 
@@ -27,9 +30,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``wmcasadi`` script; returns the exit code."""
+    """Entry point of the ``wmcasadi`` script; returns the exit code.
+
+    Errors of wmcasadi (and bad values) are printed as one line on stderr with exit code 2;
+    ``WMCASADI_TRACEBACK=1`` shows the traceback instead.
+    """
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except (WmcasadiError, ValueError, OSError) as exc:
+        if os.environ.get("WMCASADI_TRACEBACK") == "1":
+            raise
+        print(f"wmcasadi {args.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -227,6 +227,11 @@ class Plant:
 def _as_sx(name: str, value: Any) -> ca.SX:
     if isinstance(value, ca.SX):
         return value
+    if isinstance(value, list | tuple | np.ndarray) and any(
+        isinstance(v, ca.SX) for v in np.asarray(value, dtype=object).reshape(-1)
+    ):
+        # a list of SX entries, as users often write f: stack it instead of casting to float
+        return ca.vertcat(*[ca.SX(v) for v in np.asarray(value, dtype=object).reshape(-1)])
     if isinstance(value, ca.MX):
         raise InvalidInputError(f"{name} must be a casadi.SX expression, not MX")
     try:
