@@ -13,8 +13,12 @@ pytestmark = pytest.mark.slow
 def _sweep(A, B, C, D):
     n = A.shape[0]
     ws = np.concatenate([[0.0], np.logspace(-3, 4, 6000)])
-    sv = np.array([np.linalg.svd(C @ np.linalg.solve(1j * w * np.eye(n) - A, B) + D,
-                                 compute_uv=False) for w in ws])
+    sv = np.array(
+        [
+            np.linalg.svd(C @ np.linalg.solve(1j * w * np.eye(n) - A, B) + D, compute_uv=False)
+            for w in ws
+        ]
+    )
     return float((sv[:, 0] ** 2).max()), float((sv[:, -1] ** 2).min())
 
 
