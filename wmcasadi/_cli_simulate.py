@@ -116,7 +116,9 @@ def run(args: argparse.Namespace) -> int:
     res = simulate(scenario, seed=args.seed)
     wall = time.perf_counter() - tic
     T = args.attack_start
-    before = res.max_g(20.0, T - 1.0)
+    # the paper's windows [20, T - 1] and [T, t_final]; an early attack starts "before" at sigma
+    b0 = 20.0 if T - 1.0 > 20.0 else args.window
+    before = res.max_g(b0, T - 1.0 if T - 1.0 > b0 else T)
     after = res.max_g(T, args.t_final)
     summary: dict[str, Any] = {
         "watermark": args.watermark,
@@ -132,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
         "eps1": None if theory is None else theory.eps1,
         "max_g_before": before,
         "max_g_after": after,
-        "D": after / before if before > 0 else None,
+        "D": after / before if before > 0 else None,  # NaN-free: None when undefined
         "left_box": res.left_box,
         "watermark_power": res.watermark_power,
         "wall_time_s": wall,
@@ -144,11 +146,15 @@ def run(args: argparse.Namespace) -> int:
         res.save(args.out / "result.npz")
         summary["out"] = str(args.out)
     if args.json:
-        print(json.dumps(summary))
+        clean = {
+            k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+            for k, v in summary.items()
+        }
+        print(json.dumps(clean, allow_nan=False))
     else:
         print(res.summary())
         print(
-            f"threshold {threshold}, max g on [20, {T - 1:g}] = {before:.4g}, "
+            f"threshold {threshold}, max g on [{b0:g}, {T - 1:g}] = {before:.4g}, "
             f"on [{T:g}, {args.t_final:g}] = {after:.4g}, D = {summary['D']}; "
             f"wall time {wall:.2f} s"
         )
