@@ -229,6 +229,8 @@ def test_tradeoff_and_plots(robot_poly):
     fig, ax = t.designs[0].plot()
     assert len(ax.lines[0].get_xdata()) == len(t.designs[0].history)
     assert "alpha" in t.summary()
+    record = json.loads(json.dumps(t.to_dict(), allow_nan=False))
+    assert record["betas"] == [float(b) for b in t.betas]
 
 
 def test_cli_design_writes_file(tmp_path, capsys):

@@ -414,3 +414,19 @@ def test_bad_gains_seeds_and_noise_refused(robot, opt_gains):
         wm.simulate(
             dataclasses.replace(sc, noise=wm.NoiseSequence(np.zeros((4, 5)), np.zeros((1, 5))))
         )
+
+
+def test_result_to_dict_is_strict_json(robot, opt_gains):
+    import json as _json
+
+    sc = wm.Scenario(
+        robot,
+        opt_gains,
+        t_final=4.0,
+        attack=wm.ReplayAttack(2.0),
+        detector=wm.ResidualEnergyDetector(window=1.0),
+    )
+    r = wm.simulate(sc, seed=3)
+    d = _json.loads(_json.dumps(r.to_dict(arrays=True), allow_nan=False))
+    assert d["attack_start"] == 2.0 and d["seed"] == 3
+    assert np.array_equal(np.array(d["signals"]["g"]), r.g)

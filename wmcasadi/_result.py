@@ -160,6 +160,34 @@ class SimulationResult:
             f"watermark power={self.watermark_power:.3g}, seed={self.seed}"
         )
 
+    def to_dict(self, *, arrays: bool = False) -> dict[str, Any]:
+        """JSON-ready record: the scalar outcomes and settings (and the signals if ``arrays``).
+
+        Non-finite floats become None, so the dict serialises with ``allow_nan=False``.
+        """
+
+        def clean(v: Any) -> Any:
+            return None if isinstance(v, float) and not np.isfinite(v) else v
+
+        out: dict[str, Any] = {
+            "t_final": float(self.t[-1]),
+            "dt": float(self.t[1] - self.t[0]) if self.t.size > 1 else None,
+            "threshold": clean(self.threshold),
+            "first_alarm": self.first_alarm,
+            "detection_delay": self.detection_delay,
+            "false_alarm": self.false_alarm,
+            "attack_start": self.attack_start,
+            "left_box": self.left_box,
+            "box_exit_time": self.box_exit_time,
+            "watermark_power": clean(self.watermark_power),
+            "max_g": float(self.g.max()),
+            "seed": self.seed,
+            "settings": self.settings,
+        }
+        if arrays:
+            out["signals"] = {name: getattr(self, name).tolist() for name in _ARRAYS}
+        return out
+
     # ------------------------------------------------------------ plotting
     def plot(self, kind: str = "detector", **kwargs: Any) -> Any:
         """Plot g with its threshold (``kind="detector"``, Figs. 4/6) or the states

@@ -48,6 +48,15 @@ class TradeoffResult:
             lines.append(f"{a:>8.4g} {b:>10.5g} {b / a:>11.4f}  {G}")
         return "\n".join(lines)
 
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready record (missing points as None)."""
+        return {
+            "alphas": self.alphas.tolist(),
+            "betas": [None if not np.isfinite(b) else float(b) for b in self.betas],
+            "designs": [None if d is None else d.to_dict() for d in self.designs],
+            "messages": list(self.messages),
+        }
+
     def plot(self, **kwargs: Any) -> Any:
         """beta against alpha; see ``plotting.design.plot_tradeoff``."""
         from .plotting.design import plot_tradeoff
