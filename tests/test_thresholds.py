@@ -53,7 +53,19 @@ def test_empirical_threshold_on_arrays():
     g2[:, 0] = 100.0  # an early transient outside t_range is ignored
     g2[:, 3] = np.arange(10)
     assert wm.empirical_threshold(g2, 0.2, t_range=(1.0, 4.0), timepts=t) == 8.0
-    with pytest.raises(wm.InvalidInputError, match="at least 100 runs"):
+    with pytest.raises(wm.InvalidInputError, match="at least 99 runs"):
         wm.empirical_threshold(g2, 0.01)
     with pytest.raises(wm.InvalidInputError, match=r"in \(0, 1\)"):
         wm.empirical_threshold(g2, 1.5)
+
+
+def test_empirical_threshold_covers_new_runs():
+    """Split-sample check: with 11 runs and p = 0.1 a new run alarms at most ~10% of the time."""
+    rng = np.random.default_rng(7)
+    hits = 0
+    trials = 4000
+    for _ in range(trials):
+        peaks = rng.exponential(size=12)
+        th = wm.empirical_threshold(peaks[:11, None], 0.1)
+        hits += peaks[11] > th
+    assert hits / trials <= 0.1 + 3 * np.sqrt(0.1 * 0.9 / trials)

@@ -189,7 +189,8 @@ def _assemble(
         before = t < start - 1e-9
         false_alarm = bool(alarms[before].any())
         after = alarms & ~before
-        delay = float(t[np.argmax(after)] - start) if after.any() else None
+        # whole steps times dt, rounded to the grid (no 3.260000000000005)
+        delay = round(float(t[np.argmax(after)] - start), 9) if after.any() else None
     x, xhat = s[:n], s[n : 2 * n]
     left, exit_time = _box_check(scenario, t, x, xhat)
     xi = out[os_["xi"]]

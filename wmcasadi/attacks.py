@@ -119,7 +119,13 @@ class ReplayAttack(Attack):
         if callable(self.input_offset):
             fun: Callable[[FloatArray], Any] = self.input_offset
             arr = np.asarray(fun(np.asarray(t, dtype=float)), dtype=np.float64)
-            arr = arr.reshape(n_inputs, len(t)) if arr.size == n_inputs * len(t) else arr
+            if arr.ndim == 1 and n_inputs == 1 and arr.size == len(t):
+                arr = arr.reshape(1, -1)
+            if arr.shape != (n_inputs, len(t)):  # never reshape: (N, m) would be scrambled
+                raise DimensionError(
+                    f"input_offset(t) must return shape ({n_inputs}, {len(t)}) (inputs x "
+                    f"times, or ({len(t)},) for one input); got {arr.shape}"
+                )
         else:
             val = np.asarray(self.input_offset, dtype=np.float64).reshape(-1)
             if val.size == 1:

@@ -87,12 +87,12 @@ class UniformNoise(Noise):
     def sample(
         self, n_states: int, n_outputs: int, n_samples: int, rng: np.random.Generator
     ) -> tuple[FloatArray, FloatArray]:
-        """Uniform draws; omega first, then nu, from the one generator."""
+        """Uniform draws, one row (omega_k, nu_k) per step: time-major, so the same seed gives
+        the same noise on a common prefix whatever the horizon."""
         w = _bound_vector("w_max", self.w_max, n_states)
         v = _bound_vector("v_max", self.v_max, n_outputs)
-        omega = rng.uniform(-1.0, 1.0, size=(n_states, n_samples)) * w[:, None]
-        nu = rng.uniform(-1.0, 1.0, size=(n_outputs, n_samples)) * v[:, None]
-        return omega, nu
+        draws = rng.uniform(-1.0, 1.0, size=(n_samples, n_states + n_outputs)).T
+        return draws[:n_states] * w[:, None], draws[n_states:] * v[:, None]
 
     def euclidean_bounds(self, n_states: int, n_outputs: int) -> tuple[float, float]:
         """``(||w_max||_2, ||v_max||_2)``: sqrt(n) w_max for a scalar bound."""

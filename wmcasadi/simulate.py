@@ -19,7 +19,7 @@ from ._loop import METHODS, CompiledLoop, LoopCache, solver_settings
 from ._result import SimulationResult
 from ._run import run_batch
 from ._validation import as_vector, check_positive
-from .attacks import Attack, NoAttack, steps_of
+from .attacks import Attack, NoAttack, ReplayAttack, steps_of
 from .detector import ResidualEnergyDetector
 from .exceptions import InvalidInputError
 from .gains import Gains
@@ -109,6 +109,11 @@ class Scenario:
                 f"t_final = {self.t_final} s; shorten the window or lengthen the run"
             )
         self.detector.window_steps(self.dt)
+        if not isinstance(self.attack, NoAttack | ReplayAttack):
+            raise InvalidInputError(
+                f"attack must be NoAttack or ReplayAttack; got {type(self.attack).__name__} "
+                "(other attacks are not simulated yet)"
+            )
         self.attack.check(self.t_final, self.dt, m)
         self.watermark.check(m, self.dt)
         check_positive("rtol", self.rtol)

@@ -74,7 +74,9 @@ class TheoreticalThreshold:
         }
 
 
-def detector_threshold(poly: Any, gains: Any, noise: Any, **options: Any) -> TheoreticalThreshold:
+def detector_threshold(
+    poly: Any, gains: Any, noise: Any, *, hold_error: float = 0.0, **options: Any
+) -> TheoreticalThreshold:
     """Theorem 1's threshold for the loop with these gains, from the best Lemma 3 certificate.
 
     Certifies the observer gain ``gains.L`` on ``poly`` twice: at its largest rate
@@ -91,6 +93,8 @@ def detector_threshold(poly: Any, gains: Any, noise: Any, **options: Any) -> The
     noise : Noise or (w_bar, v_bar)
         A noise model with ``euclidean_bounds`` (e.g. :class:`UniformNoise`) or the Euclidean
         bounds themselves.
+    hold_error : float
+        Sample-and-hold mismatch bound, see :func:`theoretical_threshold` (default 0).
     **options
         Passed to both certificate functions (``margin``, ``n_samples``, ``seed``, ``solver``).
 
@@ -110,16 +114,22 @@ def detector_threshold(poly: Any, gains: Any, noise: Any, **options: Any) -> The
     largest = contraction_rates(poly, L=gains.L, **options)
     if not largest.success or largest.R is None or largest.eps1 is None:
         raise CertificateError(f"no Lemma 3 certificate for L: {largest.message}")
-    candidates = [theoretical_threshold(plant.C, gains.L, largest.R, largest.eps1, w_bar, v_bar)]
+    candidates = [
+        theoretical_threshold(plant.C, gains.L, largest.R, largest.eps1, w_bar, v_bar, hold_error)
+    ]
     cert, _ = observer_certificate_for_bound(
         poly, gains.L, w_bar, v_bar, rate_max=largest.eps1, **options
     )
     if cert.R is not None and cert.eps1 is not None:
-        candidates.append(theoretical_threshold(plant.C, gains.L, cert.R, cert.eps1, w_bar, v_bar))
+        candidates.append(
+            theoretical_threshold(plant.C, gains.L, cert.R, cert.eps1, w_bar, v_bar, hold_error)
+        )
     return min(candidates, key=lambda t: t.threshold)
 
 
-def observer_error_bound(L: Any, R: Any, eps1: float, w_bar: float, v_bar: float) -> float:
+def observer_error_bound(
+    L: Any, R: Any, eps1: float, w_bar: float, v_bar: float, hold_error: float = 0.0
+) -> float:
     """ISS ultimate bound xtilde_bar of the observer error (docs/threshold.md, eq. (5)).
 
     Parameters
@@ -143,6 +153,7 @@ def observer_error_bound(L: Any, R: Any, eps1: float, w_bar: float, v_bar: float
     check_positive("eps1", eps1)
     check_positive("w_bar", w_bar, strict=False)
     check_positive("v_bar", v_bar, strict=False)
+    check_positive("hold_error", hold_error, strict=False)
     if not np.allclose(R_, R_.T, rtol=1e-9, atol=1e-12 * max(1.0, np.abs(R_).max())):
         raise InvalidInputError("R must be symmetric")
     Rs = 0.5 * (R_ + R_.T)
@@ -154,12 +165,13 @@ def observer_error_bound(L: Any, R: Any, eps1: float, w_bar: float, v_bar: float
     # [I, -L] col(omega, nu); both are valid, take the smaller.
     split = np.sqrt(lam.max()) * w_bar + np.linalg.norm(R_half @ L_, 2) * v_bar
     joint = np.linalg.norm(R_half @ np.hstack([np.eye(n), -L_]), 2) * np.hypot(w_bar, v_bar)
-    gain = min(split, joint)
+    # the sampled measurement adds L h(t), ||h|| <= hold_error (docs/threshold.md)
+    gain = min(split, joint) + np.linalg.norm(R_half @ L_, 2) * hold_error
     return float(2.0 * gain / (eps1 * np.sqrt(lam.min())))
 
 
 def theoretical_threshold(
-    C: Any, L: Any, R: Any, eps1: float, w_bar: float, v_bar: float
+    C: Any, L: Any, R: Any, eps1: float, w_bar: float, v_bar: float, hold_error: float = 0.0
 ) -> TheoreticalThreshold:
     """Threshold g_n of Theorem 1 (eq. dete_no_attack_pro) from the Lemma 3 certificate.
 
@@ -169,18 +181,23 @@ def theoretical_threshold(
         Output matrix.
     L, R, eps1, w_bar, v_bar
         As in :func:`observer_error_bound`.
+    hold_error : float
+        Bound on ``||h(t)||``, the mismatch inside a step between the held measurement and
+        the continuous prediction, ``h = C (x_k - x(t)) + D (u_k - u(t))`` (docs/threshold.md).
+        0, the paper's continuous-time reading, by default; with it,
+        ``g_n = (||C|| xtilde_bar + v_bar + hold_error)^2``.
 
     Returns
     -------
     TheoreticalThreshold
     """
     C_ = as_matrix("C", C, (None, None))
-    xt = observer_error_bound(L, R, eps1, w_bar, v_bar)
+    xt = observer_error_bound(L, R, eps1, w_bar, v_bar, hold_error)
     if C_.shape[1] != np.asarray(R).shape[0]:
         raise InvalidInputError(
             f"C has {C_.shape[1]} columns but R is {np.asarray(R).shape}; both must use n states"
         )
-    g_n = (np.linalg.norm(C_, 2) * xt + v_bar) ** 2
+    g_n = (np.linalg.norm(C_, 2) * xt + v_bar + hold_error) ** 2
     return TheoreticalThreshold(
         threshold=float(g_n), xtilde_bar=xt, w_bar=float(w_bar), v_bar=float(v_bar), eps1=eps1
     )
@@ -193,11 +210,14 @@ def empirical_threshold(
     t_range: tuple[float, float] | None = None,
     timepts: Any = None,
 ) -> float:
-    """Threshold with a target per-run false-alarm probability, from attack-free runs.
+    """Threshold with a guaranteed per-run false-alarm probability, from attack-free runs.
 
-    The threshold is the ``1 - false_alarm_probability`` quantile (``method="higher"``, so
-    an observed value) of the per-run maximum of g over ``t_range``: a run alarms falsely
-    iff its maximum exceeds the threshold.
+    With ``n`` runs and target ``p``, the threshold is the order statistic of rank
+    ``k = ceil((n + 1)(1 - p))`` of the per-run maxima of g over ``t_range``. For a *new*
+    attack-free run exchangeable with these, ``P(its max > threshold) <= 1 - k/(n+1) <= p``
+    (a run alarms falsely iff its maximum exceeds the threshold). The plain in-sample
+    quantile would only keep the fraction of *these* runs below ``p`` and under-covers new
+    runs for small ``n`` (0.17 instead of 0.1 with 11 runs).
 
     Parameters
     ----------
@@ -234,10 +254,12 @@ def empirical_threshold(
         if not sel.any():
             raise InvalidInputError(f"t_range {t_range} contains no sample")
         g = g[:, sel]
-    peaks = g.max(axis=1)
-    if p < 1.0 / g.shape[0]:
+    peaks = np.sort(g.max(axis=1))
+    n = peaks.size
+    k = int(np.ceil((n + 1) * (1.0 - p) - 1e-12))
+    if k > n:
         raise InvalidInputError(
-            f"false_alarm_probability = {p} needs at least {int(np.ceil(1 / p))} runs; got "
-            f"{g.shape[0]}"
+            f"false_alarm_probability = {p} needs at least {int(np.ceil(1 / p - 1 - 1e-12))} "
+            f"runs; got {n}"
         )
-    return float(np.quantile(peaks, 1.0 - p, method="higher"))
+    return float(peaks[k - 1])

@@ -226,7 +226,7 @@ class BernoulliWatermark(SampledWatermark):
         """Fair-coin signs over periods, held over ``period/dt`` steps."""
         steps = _period_steps(self.period, dt, "BernoulliWatermark")
         n_periods = -(-n_samples // steps)
-        coins = rng.integers(0, 2, size=(n_inputs, n_periods))
+        coins = rng.integers(0, 2, size=(n_periods, n_inputs)).T  # time-major: prefix-stable
         values = (2.0 * coins - 1.0) / np.sqrt(n_inputs)
         return _held_samples(values, steps, n_samples)
 
@@ -267,7 +267,7 @@ class GaussianWatermark(SampledWatermark):
         """Standard normal draws scaled by 1/sqrt(m), held over ``period/dt`` steps."""
         steps = 1 if self.period is None else _period_steps(self.period, dt, "GaussianWatermark")
         n_periods = -(-n_samples // steps)
-        values = rng.standard_normal((n_inputs, n_periods)) / np.sqrt(n_inputs)
+        values = rng.standard_normal((n_periods, n_inputs)).T / np.sqrt(n_inputs)  # time-major
         return _held_samples(values, steps, n_samples)
 
     def to_dict(self) -> dict[str, Any]:
