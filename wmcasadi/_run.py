@@ -48,6 +48,16 @@ def _inputs(scenario: Scenario, seed: int, lay: Any, theta: FloatArray) -> Float
 
 
 def run_batch(scenario: Scenario, seeds: list[int], theta: FloatArray) -> list[SimulationResult]:
+    try:
+        return _run_batch(scenario, seeds, theta)
+    except SimulationError as exc:
+        run = exc.run
+        if run is None or len(seeds) == 1:
+            raise
+        raise SimulationError(f"{exc} [run {run} of this batch is seed {seeds[run]}]") from exc
+
+
+def _run_batch(scenario: Scenario, seeds: list[int], theta: FloatArray) -> list[SimulationResult]:
     B = len(seeds)
     loop = scenario.compiled(B)
     lay = loop.layout
@@ -130,12 +140,14 @@ def _check_blowup(scenario: Scenario, states: FloatArray, B: int) -> None:
         return
     run, i, k = np.argwhere(bad)[np.argmin(np.argwhere(bad)[:, 2])]
     value = states[run, i, k]
-    raise SimulationError(
+    err = SimulationError(
         f"{_state_label(scenario, int(i))} blew up at t = {k * scenario.dt:.4g} s "
         f"(value {value:.3g}) in run {run} of the batch: the closed loop is unstable for "
         "these gains/initial states, or the attack input drives the plant away; check the "
         "gains (Lemma 3), x0, xhat0 and the attack's input_offset"
     )
+    err.run = int(run)  # run_batch names its seed
+    raise err
 
 
 def _diagnose_failure(
@@ -156,14 +168,16 @@ def _diagnose_failure(
         except RuntimeError:
             blocks = S.reshape(B, -1)
             run, i = np.unravel_index(int(np.argmax(np.abs(blocks))), blocks.shape)
-            raise SimulationError(
+            err = SimulationError(
                 f"CVODES failed on the step [{k * scenario.dt:.4g}, {(k + 1) * scenario.dt:.4g}] s "
                 f"({loop.solver.describe()}); largest state there: "
                 f"{_state_label(scenario, int(i))} = {blocks[run, i]:.4g} in run {run}. "
                 "Hint: a state may be diverging (unstable loop or attack input); otherwise "
                 "loosen rtol/atol, raise solver_options={'max_num_steps': ...}, or try "
                 "method='bdf' for a stiff plant"
-            ) from exc
+            )
+            err.run = int(run)  # run_batch names its seed
+            raise err from exc
         S = np.asarray(S_next, dtype=float).reshape(-1)
         _check_blowup(scenario, S.reshape(B, -1, 1), B)
     raise SimulationError(

@@ -48,7 +48,12 @@ class InfeasibleDesignError(CertificateError):
 
 
 class SimulationError(WmcasadiError, RuntimeError):
-    """The closed-loop integration failed; the message gives the time and a hint."""
+    """The closed-loop integration failed; the message gives the time and a hint.
+
+    ``run`` is the index of the failing run inside a stacked batch (None if unknown).
+    """
+
+    run: int | None = None
 
 
 class FileFormatError(WmcasadiError, ValueError):
