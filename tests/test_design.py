@@ -254,3 +254,19 @@ def test_non_minimum_phase_output_is_diagnosed():
     cert = wm.detection_gain(poly, [[1.0, 1.0]], [[0.0], [1.0]], [[1.0]])
     assert not (cert.success and cert.value > 1e-6)
     assert "zero dynamics" in cert.message
+
+
+def test_codesign_in_small_output_units(rng):
+    """Outputs in other units (C, D times 1e-3): the same design, in those units."""
+    import warnings
+
+    r = wm.plants.single_link_robot()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        small = wm.Plant(r.x, r.f_expr, r.B, r.C * 1e-3, r.D * 1e-3, name="small")
+    poly = wm.JacobianPolytope.from_box(small, -INF4, INF4)
+    d = wm.codesign(poly, alpha=4e-6, beta0=1e-8, progress=False)
+    assert d.success and d.beta / 4e-6 >= 0.99 and d.options["output_scale"] < 1
+    _monotone(d)
+    _independent_check(poly, d, rng, n_fresh=100)
+    assert all(v.passed for v in d.reverify(poly).values())

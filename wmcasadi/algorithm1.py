@@ -26,6 +26,7 @@ from ._design_common import (
     prop4_dual_lmi,
     solve_verified,
 )
+from ._output_scaling import in_output_units
 from ._polydata import CERTIFICATE_NORM_BOUND, PolytopeData
 from .analysis import detection_gain
 from .design_check import all_passed, verify_design
@@ -38,6 +39,7 @@ from .gains import Gains
 __all__ = ["design_watermark_gain"]
 
 
+@in_output_units
 def design_watermark_gain(
     poly: JacobianPolytope,
     K: Any,

@@ -42,6 +42,7 @@ from ._design_common import (
     prop4_dual_lmi,
     solve_verified,
 )
+from ._output_scaling import in_output_units
 from ._polydata import CERTIFICATE_NORM_BOUND, PolytopeData, zero_dynamics_hint
 from .algorithm1 import design_watermark_gain as design_watermark_gain
 from .analysis import detection_gain
@@ -62,6 +63,7 @@ from .gains import Gains
 __all__ = ["initial_design", "design_watermark_gain", "codesign"]
 
 
+@in_output_units
 def initial_design(
     poly: JacobianPolytope,
     *,
@@ -222,6 +224,7 @@ def initial_design(
     )
 
 
+@in_output_units
 def codesign(
     poly: JacobianPolytope,
     *,
