@@ -81,7 +81,12 @@ def _unscale(d: DesignResult, poly: Any, s: float) -> DesignResult:
     if "gain bounds" in d.verification:
         checks["gain bounds"] = d.verification["gain bounds"]
     history = tuple(dataclasses.replace(h, beta=h.beta * s2) for h in d.history)
-    options = {**d.options, "polytope": data.fingerprint, "output_scale": s}
+    options = {
+        **d.options,
+        "polytope": data.fingerprint,
+        "output_scale": s,
+        "verified_margin": margin,
+    }
     return dataclasses.replace(
         d,
         gains=gains,

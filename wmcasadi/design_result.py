@@ -232,7 +232,8 @@ class DesignResult:
             output=self.output,
             Q=mats["Q"],
             R=mats["R"],
-            margin=float(self.options.get("margin", 1e-6)),
+            # the margin the design was verified with, in these output units
+            margin=float(self.options.get("verified_margin", self.options.get("margin", 1e-6))),
             **forms,
         )
 
