@@ -21,7 +21,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from ._polydata import PolytopeData
-from .design_check import all_passed, verify_design
+from .design_check import all_passed
 from .design_result import DesignResult
 from .gains import Gains
 from .plant import Plant
@@ -58,46 +58,28 @@ def _unscale(d: DesignResult, poly: Any, s: float) -> DesignResult:
     s2 = s * s
     scale = {"P": s2, "Q": s2, "R": 1.0, "P_s": 1.0 / s2}  # R is homogeneous
     mats = {k: v * scale.get(k, 1.0) for k, v in d.matrices.items()}
-    gains = Gains(d.K, d.L / s, d.G, name=d.gains.name)
     margin = float(d.options.get("margin", 1e-6)) * s2
     n_samples, seed = int(d.options.get("n_samples", 1000)), int(d.options.get("seed", 0))
     data = PolytopeData(poly, n_samples, seed)
-    forms = {"P": mats["P"]} if "P" in mats else {"Ps": mats["P_s"]}
-    checks = verify_design(
-        data,
-        K=gains.K,
-        L=gains.L,
-        G=gains.G,
-        beta=d.beta * s2,
-        alpha=d.alpha * s2,
-        eps=d.eps2,
-        eps1=d.eps1,
-        output=d.output,
-        Q=mats["Q"],
-        R=mats["R"],
-        margin=margin,
-        **forms,
-    )
-    if "gain bounds" in d.verification:
-        checks["gain bounds"] = d.verification["gain bounds"]
-    history = tuple(dataclasses.replace(h, beta=h.beta * s2) for h in d.history)
     options = {
         **d.options,
         "polytope": data.fingerprint,
         "output_scale": s,
         "verified_margin": margin,
     }
-    return dataclasses.replace(
+    out = dataclasses.replace(
         d,
-        gains=gains,
+        gains=Gains(d.K, d.L / s, d.G, name=d.gains.name),
         beta=d.beta * s2,
         alpha=d.alpha * s2,
         matrices=mats,
-        verification=checks,
-        history=history,
-        success=d.success and all_passed(checks),
+        history=tuple(dataclasses.replace(h, beta=h.beta * s2) for h in d.history),
         options=options,
     )
+    checks = out.checks_on(data, margin)  # re-verified in the original units
+    if "gain bounds" in d.verification:
+        checks["gain bounds"] = d.verification["gain bounds"]
+    return dataclasses.replace(out, verification=checks, success=d.success and all_passed(checks))
 
 
 def in_output_units(fn: F) -> F:

@@ -209,7 +209,6 @@ class DesignResult:
         Returns the fresh checks; a design is trustworthy iff every one of them passed.
         """
         from ._polydata import PolytopeData
-        from .design_check import verify_design
 
         s = PolytopeData(poly, n_samples, seed)
         expected = self.options.get("polytope")
@@ -218,10 +217,18 @@ class DesignResult:
                 f"this design was made for another plant or polytope "
                 f"({self.options.get('plant')!r}); build the same JacobianPolytope first"
             )
+        margin = float(self.options.get("verified_margin", self.options.get("margin", 1e-6)))
+        return self.checks_on(s, margin)
+
+    def checks_on(self, data: Any, margin: float) -> dict[str, Verification]:
+        """The original conditions for this design's gains and certificates on ``data``
+        (a :class:`~wmcasadi._polydata.PolytopeData`), with the given margin."""
+        from .design_check import verify_design
+
         mats = self.matrices
         forms = {"P": mats["P"]} if "P" in mats else {"Ps": mats["P_s"]}
         return verify_design(
-            s,
+            data,
             K=self.K,
             L=self.L,
             G=self.G,
@@ -232,8 +239,7 @@ class DesignResult:
             output=self.output,
             Q=mats["Q"],
             R=mats["R"],
-            # the margin the design was verified with, in these output units
-            margin=float(self.options.get("verified_margin", self.options.get("margin", 1e-6))),
+            margin=margin,
             **forms,
         )
 
