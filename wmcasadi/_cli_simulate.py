@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ._validation import jsonable
 from .attacks import ReplayAttack
 from .chaotic import ChaoticWatermark
 from .detector import ResidualEnergyDetector
@@ -146,11 +147,7 @@ def run(args: argparse.Namespace) -> int:
         res.save(args.out / "result.npz")
         summary["out"] = str(args.out)
     if args.json:
-        clean = {
-            k: (None if isinstance(v, float) and not np.isfinite(v) else v)
-            for k, v in summary.items()
-        }
-        print(json.dumps(clean, allow_nan=False))
+        print(json.dumps(jsonable(summary), allow_nan=False))
     else:
         print(res.summary())
         print(

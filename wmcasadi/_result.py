@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._validation import FloatArray
+from ._validation import FloatArray, jsonable
 from .exceptions import FileFormatError, InvalidInputError
 
 __all__ = ["SimulationResult"]
@@ -166,27 +166,24 @@ class SimulationResult:
         Non-finite floats become None, so the dict serialises with ``allow_nan=False``.
         """
 
-        def clean(v: Any) -> Any:
-            return None if isinstance(v, float) and not np.isfinite(v) else v
-
         out: dict[str, Any] = {
             "t_final": float(self.t[-1]),
             "dt": float(self.t[1] - self.t[0]) if self.t.size > 1 else None,
-            "threshold": clean(self.threshold),
+            "threshold": self.threshold,
             "first_alarm": self.first_alarm,
             "detection_delay": self.detection_delay,
             "false_alarm": self.false_alarm,
             "attack_start": self.attack_start,
             "left_box": self.left_box,
             "box_exit_time": self.box_exit_time,
-            "watermark_power": clean(self.watermark_power),
+            "watermark_power": self.watermark_power,
             "max_g": float(self.g.max()),
             "seed": self.seed,
             "settings": self.settings,
         }
         if arrays:
-            out["signals"] = {name: getattr(self, name).tolist() for name in _ARRAYS}
-        return out
+            out["signals"] = {name: getattr(self, name) for name in _ARRAYS}
+        return jsonable(out)
 
     # ------------------------------------------------------------ plotting
     def plot(self, kind: str = "detector", **kwargs: Any) -> Any:

@@ -6,26 +6,10 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
-from ._validation import FloatArray
+from ._validation import FloatArray, jsonable
 from .lmi import SolveInfo, Verification
 
 __all__ = ["GainCertificate", "RateCertificate"]
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    return value
 
 
 @dataclass(frozen=True)
@@ -91,7 +75,7 @@ class GainCertificate:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (NaN becomes null)."""
-        return _jsonable(
+        return jsonable(
             {
                 "kind": self.kind,
                 "value": self.value,
@@ -157,7 +141,7 @@ class RateCertificate:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (NaN becomes null)."""
-        return _jsonable(
+        return jsonable(
             {
                 "eps1": self.eps1,
                 "eps2": self.eps2,

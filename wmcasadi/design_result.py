@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import FloatArray
+from ._validation import FloatArray, jsonable
 from .exceptions import FileFormatError
 from .gains import Gains
 from .lmi import Verification
@@ -265,7 +265,7 @@ class DesignResult:
             "history": [h.to_dict() for h in self.history],
             "success": self.success,
             "message": self.message,
-            "options": _plain(self.options),
+            "options": jsonable(self.options),
         }
 
     def save(self, path: str | Path) -> Path:
@@ -352,15 +352,3 @@ class DesignResult:
 
 def _digest(body: str) -> str:
     return hashlib.sha256(body.encode()).hexdigest()
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    return value

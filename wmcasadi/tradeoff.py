@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ._validation import FloatArray, check_positive
+from ._validation import FloatArray, check_positive, jsonable
 from .design import codesign
 from .design_result import DesignResult
 from .exceptions import InfeasibleDesignError
@@ -50,12 +50,14 @@ class TradeoffResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready record (missing points as None)."""
-        return {
-            "alphas": self.alphas.tolist(),
-            "betas": [None if not np.isfinite(b) else float(b) for b in self.betas],
-            "designs": [None if d is None else d.to_dict() for d in self.designs],
-            "messages": list(self.messages),
-        }
+        return jsonable(
+            {
+                "alphas": self.alphas,
+                "betas": self.betas,
+                "designs": [None if d is None else d.to_dict() for d in self.designs],
+                "messages": list(self.messages),
+            }
+        )
 
     def plot(self, **kwargs: Any) -> Any:
         """beta against alpha; see ``plotting.design.plot_tradeoff``."""
