@@ -21,6 +21,7 @@ __all__ = [
     "spectral_abscissa",
     "zero_dynamics_abscissa",
     "zero_dynamics_hint",
+    "zero_dynamics_note",
 ]
 
 MARGIN_TRIES = (1.0, 10.0, 100.0)  # re-solve with a larger margin if the check fails
@@ -79,14 +80,24 @@ def zero_dynamics_abscissa(
     return spectral_abscissa(V - B @ np.linalg.solve(D, C))
 
 
-def zero_dynamics_hint(poly: JacobianPolytope) -> str:
-    """A sentence on the plant's zero dynamics for error messages ('' if they are Hurwitz)."""
-    p = poly.plant
-    zd = zero_dynamics_abscissa(np.array(poly.vertices), p.B, p.C, p.D)
+def zero_dynamics_note(zd: FloatArray | None) -> str:
+    """'the zero dynamics ... are not Hurwitz at vertex i (max Re eig x)', or '' if they are
+    Hurwitz (or D is not square and invertible); ``zd`` from :func:`zero_dynamics_abscissa`."""
     if zd is None or zd.max() < -1e-9:
         return ""
     return (
-        f"; the zero dynamics A_x - B D^-1 C are not Hurwitz at vertex {int(np.argmax(zd))} "
-        f"(max Re eig {zd.max():.3g}), so no K, L, G certifies beta > 0 "
-        "(docs/certificates.md, Sec. 5): change the output or shrink the box"
+        f"the zero dynamics A_x - B D^-1 C are not Hurwitz at vertex {int(np.argmax(zd))} "
+        f"(max Re eig {zd.max():.3g})"
+    )
+
+
+def zero_dynamics_hint(poly: JacobianPolytope) -> str:
+    """A clause on the plant's zero dynamics for error messages ('' if they are Hurwitz)."""
+    p = poly.plant
+    note = zero_dynamics_note(zero_dynamics_abscissa(np.array(poly.vertices), p.B, p.C, p.D))
+    if not note:
+        return ""
+    return (
+        f"; {note}, so no K, L, G certifies beta > 0 (docs/certificates.md, Sec. 5): change "
+        "the output or shrink the box"
     )

@@ -44,6 +44,7 @@ from ._polydata import (
     PolytopeData,
     spectral_abscissa,
     zero_dynamics_abscissa,
+    zero_dynamics_note,
 )
 from .rates import contraction_rates as contraction_rates
 
@@ -183,12 +184,11 @@ def _failure_hint(kind: str, info: SolveInfo, diag: dict[str, Any]) -> str:
             "upper gain can be certified: stabilise the loop or shrink the state box"
         )
     elif kind in ("lower", "detection"):
-        zd = diag.get("zero_dynamics_abscissa")
-        if zd is not None and zd.max() >= -1e-9:
+        note = zero_dynamics_note(diag.get("zero_dynamics_abscissa"))
+        if note:
             msg += (
-                f"; the zero dynamics A_x - B D^-1 C are not Hurwitz at vertex "
-                f"{int(np.argmax(zd))} (max Re eig {zd.max():.3g}), which Q < 0 requires "
-                "whatever K, L, G are (docs/certificates.md, Sec. 5)"
+                f"; {note}, which Q < 0 requires whatever K, L, G are (docs/certificates.md, "
+                "Sec. 5)"
             )
         elif is_infeasible(info):
             msg += "; try a smaller state box" + (
@@ -199,16 +199,12 @@ def _failure_hint(kind: str, info: SolveInfo, diag: dict[str, Any]) -> str:
 
 def _success_message(kind: str, value: float, diag: dict[str, Any]) -> str:
     msg = f"certified {kind} gain {value:.6g}"
-    zd = diag.get("zero_dynamics_abscissa")
     bound = diag.get("feedthrough_bound")
     if kind in ("lower", "detection") and value <= 1e-6 * max(bound or 0.0, 1e-300):
         msg += "; no positive lower gain is certified"
-        if zd is not None and zd.max() >= -1e-9:
-            msg += (
-                f": the zero dynamics A_x - B D^-1 C are not Hurwitz at vertex "
-                f"{int(np.argmax(zd))} (max Re eig {zd.max():.3g}; docs/certificates.md, "
-                "Sec. 5)"
-            )
+        note = zero_dynamics_note(diag.get("zero_dynamics_abscissa"))
+        if note:
+            msg += f": {note} (docs/certificates.md, Sec. 5)"
     if kind in ("lower", "detection") and bound and abs(value - bound) <= 1e-4 * bound:
         which = "lambda_min(G'D'DG)" if kind == "detection" else "lambda_min(D'D)"
         msg += f"; pinned at the feedthrough bound {which} = {bound:.6g}" + (
