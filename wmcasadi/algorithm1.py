@@ -136,9 +136,7 @@ def design_watermark_gain(
     objective = beta - prox * (cp.sum_squares(Q - Q0) + cp.sum_squares(Gv - G_prev))
     problem = cp.Problem(cp.Maximize(objective), cons)
 
-    start = _watermark_start(
-        s, poly, K_, L_, G0, alpha, eps, output, margin, solver, solver_options, n_samples, seed
-    )
+    start = _watermark_start(s, K_, L_, G0, alpha, eps, output, margin, solver, solver_options)
     G_cur, Q_cur, Ps_cur, beta_cur, note = start
     bound.value = norm_bound(Q_cur, Ps_cur)
     if beta_cur < beta0:
@@ -223,7 +221,6 @@ def design_watermark_gain(
 
 def _watermark_start(
     s: PolytopeData,
-    poly: JacobianPolytope,
     K: FloatArray,
     L: FloatArray,
     G0: FloatArray,
@@ -233,8 +230,6 @@ def _watermark_start(
     margin: float,
     solver: str,
     solver_options: Mapping[str, Any] | None,
-    n_samples: int,
-    seed: int,
 ) -> tuple[FloatArray, FloatArray, FloatArray, float, str]:
     """Largest feasible multiple of G0 under Proposition 4, then Q and beta (Proposition 3)."""
     n = s.plant.n_states
@@ -258,13 +253,13 @@ def _watermark_start(
     if sc < 1 - 1e-6:  # re-solve P_s at the chosen G so it is interior
         Ps_v = _ps_for(s, K, G, alpha, eps, output, margin, solver, solver_options)
     cert = detection_gain(
-        poly,
+        s.poly,
         K,
         L,
         G,
         margin=margin,
-        n_samples=n_samples,
-        seed=seed,
+        n_samples=s.n_samples,
+        seed=s.seed,
         solver=solver,
         solver_options=solver_options,
     )
