@@ -17,6 +17,7 @@ from wmcasadi.certify._polydata import PolytopeData
 from wmcasadi.certify.verification import DEFAULT_MARGIN, VERIFY_FRACTION
 from wmcasadi.design._claims import (
     CLAIM_RTOL,
+    claim_slack,
     claims_check,
     proven_numbers,
     reverify_margin,
@@ -211,6 +212,28 @@ def test_an_indefinite_R_proves_no_rate_and_does_not_raise(designs, data):
     record = claims_check(data, forged, DEFAULT_MARGIN)
     (eps1_slack,) = [v for k, v in record.constant_min_eig.items() if k.startswith("eps1")]
     assert np.isnan(eps1_slack) and not record.passed
+
+
+@pytest.mark.parametrize(
+    ("claimed", "proven", "upper", "expected"),
+    [
+        (0.0, 0.0, False, CLAIM_RTOL),  # a zero claim proven exactly: no division by zero
+        (0.0, 0.0, True, CLAIM_RTOL),
+        (1.0, 2.0, False, 0.5 + CLAIM_RTOL),  # beta claimed 1, proven 2: (2 - 1) / 2
+        (1.0, 2.0, True, -0.5 + CLAIM_RTOL),  # alpha claimed 1, proven 2: too small
+        (2.0, 1.0, True, 0.5 + CLAIM_RTOL),
+        (-2.0, -1.0, False, 0.5 + CLAIM_RTOL),  # scale from magnitudes: |-2|
+        (0.0, 4.0, False, 1.0 + CLAIM_RTOL),
+        (3.0, -np.inf, False, -np.inf),  # nothing proven: the gap stays unscaled
+        (3.0, np.inf, True, -np.inf),
+    ],
+)
+def test_claim_slack_by_hand(claimed, proven, upper, expected):
+    assert claim_slack(claimed, proven, upper) == pytest.approx(expected, rel=1e-15, abs=0)
+
+
+def test_claim_slack_of_an_unproven_nan_is_nan():
+    assert np.isnan(claim_slack(1.0, np.nan, False))
 
 
 # ------------------------------------------------------------ sup_scalar itself

@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 #: A DesignResult (typed loosely: result.py imports this module).
 DesignResult = Any
 
-__all__ = ["CLAIM_RTOL", "claims_check", "proven_numbers", "reverify_margin"]
+__all__ = ["CLAIM_RTOL", "claim_slack", "claims_check", "proven_numbers", "reverify_margin"]
 
 #: A claimed number may exceed what its matrices prove by this much, relative (the proven
 #: number is computed in floating point; the eigenvalue checks decide the rest).
@@ -169,11 +169,21 @@ def claims_check(data: PolytopeData, design: DesignResult, margin: float) -> Ver
     proven = proven_numbers(data, design, margin)
     claimed = {"beta": design.beta, "alpha": design.alpha, "eps1": design.eps1}
     claimed["eps2"] = design.eps2
-    slack: dict[str, float] = {}
-    for k, c in claimed.items():
-        pv = proven[k]
-        gap = (c - pv) if k == "alpha" else (pv - c)
-        scale = max(abs(pv), abs(c)) if np.isfinite(pv) else 1.0
-        rel = gap / scale if scale > 0 else 0.0
-        slack[f"{k} (proven {pv:.7g}, claimed {c:.7g})"] = float(rel + CLAIM_RTOL)
+    slack = {
+        f"{k} (proven {proven[k]:.7g}, claimed {c:.7g})": claim_slack(c, proven[k], k == "alpha")
+        for k, c in claimed.items()
+    }
     return Verification.of_slacks("claimed numbers follow from the matrices", slack)
+
+
+def claim_slack(claimed: float, proven: float, upper: bool) -> float:
+    """``(proven - claimed) / max(|proven|, |claimed|) + CLAIM_RTOL`` (sign flipped for an
+    ``upper`` number such as alpha, which may be claimed larger than proven, not smaller).
+
+    A claim of exactly 0 that is proven exactly 0 has gap 0 (slack ``CLAIM_RTOL``); a proven
+    number that is not finite (nothing proven: -inf, or NaN) keeps its gap unscaled.
+    """
+    gap = (claimed - proven) if upper else (proven - claimed)
+    scale = max(abs(proven), abs(claimed)) if np.isfinite(proven) else 1.0
+    rel = gap / scale if scale > 0 else 0.0
+    return float(rel + CLAIM_RTOL)
