@@ -198,6 +198,17 @@ def test_verify_without_samples_and_at_the_margin():
     ).passed
 
 
+def test_slack_records_pass_at_zero_and_fail_below():
+    """``Verification.of_slacks``: passes iff every slack is >= 0; NaN and -inf fail."""
+    assert Verification.of_slacks("c", {"a": 0.0, "b": 2.0}).passed
+    assert not Verification.of_slacks("c", {"a": -1e-300, "b": 2.0}).passed
+    assert not Verification.of_slacks("c", {"a": np.nan}).passed
+    assert not Verification.of_slacks("c", {"a": -np.inf}).passed
+    record = Verification.of_slacks("c", {"a": 0.0, "b": 2.0})
+    assert record.worst == 0.0 and record.margin == 0.0 and record.n_samples == 0
+    assert record.describe() == "check passed: a = 0, b = 2 (required >= 0)"
+
+
 # ------------------------------------------------------ the conditions, typed again here
 def test_condition_defaults_and_a_two_input_dual_form():
     from wmcasadi.certify.conditions import (
