@@ -198,6 +198,23 @@ def test_verify_without_samples_and_at_the_margin():
     ).passed
 
 
+def test_verify_records_the_constants_and_the_condition_names():
+    M = np.diag([1.0, 2.0])
+    v = verify(
+        lambda As: [As, 2.0 * As],
+        [M],
+        np.array([3.0 * M]),
+        margin=0.1,
+        constants={"P": 4.0 * M},
+        names=("first", "second"),
+    )
+    assert v.constant_min_eig == {"P": pytest.approx(4.0, rel=1e-12)}
+    assert v.condition_names == ("first", "second")
+    np.testing.assert_allclose(v.vertex_min_eig, [[1.0], [2.0]], rtol=1e-12)
+    np.testing.assert_allclose(v.sample_min_eig, [3.0, 6.0], rtol=1e-12)  # per condition
+    assert v.to_dict()["condition_names"] == ["first", "second"]
+
+
 def test_slack_records_pass_at_zero_and_fail_below():
     """``Verification.of_slacks``: passes iff every slack is >= 0; NaN and -inf fail."""
     assert Verification.of_slacks("c", {"a": 0.0, "b": 2.0}).passed
