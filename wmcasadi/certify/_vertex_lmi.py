@@ -27,6 +27,7 @@ import cvxpy as cp
 import numpy as np
 
 from .._validation import FloatArray
+from ._working_set import VertexCondition, mark
 
 __all__ = ["VertexBasis", "vertex_psd", "vertex_psds"]
 
@@ -108,14 +109,24 @@ def vertex_psd(
     vb = vertices if isinstance(vertices, VertexBasis) else VertexBasis(vertices)
     if not vb.pays:
         return [build(A) >> lower for A in vb.vertices]
-    terms = [
-        cp.multiply(vb.lam[:, j].reshape(-1, 1, 1), build(vb.vertices[a]))
-        for j, a in enumerate(vb.anchors)
-    ]
-    stack = terms[0]
-    for t in terms[1:]:
-        stack = stack + t
-    return [stack >> lower]
+    anchored = [build(vb.vertices[a]) for a in vb.anchors]
+    con = _combination(vb.lam, anchored) >> lower
+
+    def restrict(W: list[int]) -> list[Any]:
+        if BATCH_COST * (vb.rank + 1) < len(W):
+            return [_combination(vb.lam[W], anchored) >> lower]
+        return [build(vb.vertices[v]) >> lower for v in W]
+
+    # many vertices: solved by constraint generation over them (certify._working_set)
+    return [mark(con, VertexCondition(con.args[0], restrict, vb.anchors))]
+
+
+def _combination(lam: FloatArray, anchored: list[Any]) -> Any:
+    """The ``(len(lam), N, N)`` expression ``sum_j lam[:, j] M(A_{a_j})``."""
+    stack = cp.multiply(lam[:, 0].reshape(-1, 1, 1), anchored[0])
+    for j in range(1, len(anchored)):
+        stack = stack + cp.multiply(lam[:, j].reshape(-1, 1, 1), anchored[j])
+    return stack
 
 
 def vertex_psds(

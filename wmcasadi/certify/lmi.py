@@ -10,6 +10,7 @@ from typing import Any, TypeVar
 import cvxpy as cp
 
 from ..exceptions import InvalidInputError
+from ._working_set import solve_on_working_sets, vertex_condition
 from .verification import SolveInfo
 
 __all__ = [
@@ -53,6 +54,14 @@ def solve(
     with the settings of :data:`FALLBACK_OPTIONS` (the status must then be ``optimal`` in its
     own right).
     """
+    if any(vertex_condition(c) is not None for c in problem.constraints):
+        return solve_on_working_sets(problem, lambda p: _solve_retrying(p, solver, solver_options))
+    return _solve_retrying(problem, solver, solver_options)
+
+
+def _solve_retrying(
+    problem: cp.Problem, solver: str, solver_options: Mapping[str, Any] | None
+) -> SolveInfo:
     tries = [dict(solver_options or {})]
     if solver_options is None:
         tries += [dict(o) for o in FALLBACK_OPTIONS.get(solver.upper(), ())]
