@@ -24,6 +24,7 @@ from ._polydata import (
     zero_dynamics_abscissa,
     zero_dynamics_note,
 )
+from ._vertex_lmi import vertex_psd
 from .certificates import GainCertificate
 from .conditions import lower_gain_condition, upper_gain_condition
 from .lmi import failure_reason, is_infeasible, solve, with_margin_retries
@@ -136,7 +137,7 @@ class _GainLMI:
         n, X, sign = self.n, self.X, self.sign
         Cn, Dn = self.C / np.sqrt(self.s2), self.D / np.sqrt(self.s2)
         I_all = np.eye(n + self.B.shape[1])
-        cons = [self.condition(A, X, self.gamma, Cn, Dn) >> mu * I_all for A in self.V]
+        cons = vertex_psd(lambda A: self.condition(A, X, self.gamma, Cn, Dn), self.V, mu * I_all)
         cons.append(sign * X >> mu * np.eye(n))
         objective = cp.Maximize(self.gamma) if self.sense == "lower" else cp.Minimize(self.gamma)
         info = solve(
@@ -278,6 +279,6 @@ def sign_free_lower(
     n = V.shape[1]
     Q = cp.Variable((n, n), symmetric=True)
     g = cp.Variable()
-    cons = [lower_gain_condition(A, B, C, D, Q, g) >> 0 for A in V]
+    cons = vertex_psd(lambda A: lower_gain_condition(A, B, C, D, Q, g), V)
     info = solve(cp.Problem(cp.Maximize(g), cons), solver=solver, solver_options=solver_options)
     return float(g.value) if info.optimal and g.value is not None else None

@@ -101,10 +101,12 @@ def solve_on_working_sets(
 ) -> SolveInfo:
     """Solve ``problem`` by constraint generation over its marked vertex conditions.
 
-    ``solve_once`` solves one (restricted) problem. When a restriction is not solved (not
-    optimal and not infeasible, or unbounded), this call solves ``problem`` itself, on all
-    vertices (the working set stays for the next call). Returns the last solve's status
-    with the times and iterations summed over the rounds.
+    ``solve_once`` solves one (restricted) problem. An ``optimal_inaccurate`` end grows the
+    working set like an optimal one and, when no vertex is violated, is returned as the
+    full problem's end (the caller treats it as it would the full problem's). When a
+    restriction is not solved otherwise (a solver failure or limit, or unbounded), this call
+    solves ``problem`` itself, on all vertices (the working set stays for the next call).
+    Returns the last solve's status with the times and iterations summed over the rounds.
     """
     conds = [c for c in map(vertex_condition, problem.constraints) if c is not None]
     state = getattr(problem, ATTR, None)
@@ -118,19 +120,30 @@ def solve_on_working_sets(
         info = total.add(solve_once(state["problem"]))
         if info.status.startswith("infeasible"):  # so is the full problem
             return total.info(info)
-        if not info.optimal:  # not solved or unbounded: the full problem, this time
+        # an inaccurate end still leaves a point: its violators grow the set as well, and
+        # without any it stands for the full problem's (inaccurate) solution
+        solved = info.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+        grown = solved and _grow(conds)
+        if not solved:  # not solved, or unbounded: all vertices, this once
             return total.info(total.add(solve_once(problem)))
-        grown = False
-        for c in conds:
-            bad = c.violated()
-            # a few of the worst per round: the active vertices are few (Helly: at most one
-            # more than the number of scalar unknowns), most violators are not
-            if bad:
-                c.working = sorted({*c.working, *bad[: max(4, len(c.working) // 2)]})
-                grown = True
         if not grown:
             return total.info(info)
         state["problem"] = _restricted(problem)
+
+
+def _grow(conds: list[VertexCondition]) -> bool:
+    """Add the worst violated vertices of each condition; False if none is violated."""
+    grown = False
+    for c in conds:
+        if c.full.value is None:
+            return False
+        bad = c.violated()
+        # a few of the worst per round: the active vertices are few (Helly: at most one more
+        # than the number of scalar unknowns), most violators are not
+        if bad:
+            c.working = sorted({*c.working, *bad[: max(4, len(c.working) // 2)]})
+            grown = True
+    return grown
 
 
 class _Total:
