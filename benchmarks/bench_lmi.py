@@ -15,14 +15,18 @@ initial design) and ``wm.detector_threshold`` (Theorem 1: bisection on the Lemma
 the rate grid of the tightest bound). Every LMI solve goes through
 ``wmcasadi.certify.lmi.solve``; a wrapper times each call and records its SolveInfo, so each
 row splits into compile (wall inside the solve call minus Clarabel's time), solve
-(Clarabel's time), verify (the independent numpy eigenvalue checks, ``verify``) and the rest
+(Clarabel's time), verify (the independent numpy eigenvalue checks, ``verify``, and the
+working sets' checks at all vertices) and the rest
 (building the cvxpy expressions, sampling, Jacobians). ``cpu s`` is the process CPU time of
 the row: the machine is shared, and under load the wall times stretch while the CPU time
 does not. Modes:
 
 * ``reuse``: the library as it is (DPP Parameters: a problem is compiled once and re-solved
   with new parameter values; each vertex condition one batched PSD constraint where that
-  pays, ``wmcasadi.certify._vertex_lmi``);
+  pays, ``wmcasadi.certify._vertex_lmi``; from 32 vertices on, solved by constraint
+  generation over the vertices, ``wmcasadi.certify._working_set``, docs/lmi_scale.md);
+* ``allvert``: as reuse, with every vertex condition solved on all vertices at once (the
+  library before the constraint generation), up to ``--allvert-max-vertices``;
 * ``pervertex``: as reuse, with every vertex condition built one vertex at a time (the
   formulation before the batching), up to ``--pervertex-max-vertices``;
 * ``fresh``: every solve on a new ``cp.Problem`` of the same objective and constraints
@@ -53,9 +57,11 @@ import numpy as np
 from _common import load_line, machine_header, table
 
 import wmcasadi as wm
+import wmcasadi.certify._working_set as working_set
 import wmcasadi.certify.lmi as lmi
 import wmcasadi.certify.verification as verification
 from wmcasadi.certify._vertex_lmi import VertexBasis
+from wmcasadi.certify._working_set import VertexCondition
 
 
 def tank_chain(k: int) -> wm.Plant:
@@ -83,8 +89,9 @@ def _patch(real: Any, name: str, new: Any) -> list[Any]:
 
 @contextmanager
 def timing_verify() -> Iterator[list[float]]:
-    """Time every independent check (``verification.verify``) of wmcasadi."""
-    real, spent = verification.verify, [0.0]
+    """Time every independent check (``verification.verify``) of wmcasadi, and the working
+    sets' checks (inside a solve) apart."""
+    real, spent = verification.verify, [0.0, 0.0]
 
     def timed(*a: Any, **kw: Any) -> Any:
         tic = time.perf_counter()
@@ -94,11 +101,51 @@ def timing_verify() -> Iterator[list[float]]:
             spent[0] += time.perf_counter() - tic
 
     mods = _patch(real, "verify", timed)
+    violated = VertexCondition.violated
+
+    def timed_violated(self: VertexCondition) -> list[int]:
+        tic = time.perf_counter()
+        try:
+            return violated(self)
+        finally:
+            spent[1] += time.perf_counter() - tic
+
+    VertexCondition.violated = timed_violated  # type: ignore[method-assign]
     try:
         yield spent
     finally:
+        VertexCondition.violated = violated  # type: ignore[method-assign]
         for mod in mods:
             mod.verify = real  # type: ignore[attr-defined]
+
+
+@contextmanager
+def all_vertices(on: bool) -> Iterator[None]:
+    """Solve every vertex condition on all vertices at once (no constraint generation)."""
+    real = working_set.MIN_VERTICES
+    if on:
+        working_set.MIN_VERTICES = 10**9
+    try:
+        yield
+    finally:
+        working_set.MIN_VERTICES = real
+
+
+@contextmanager
+def counting_rounds() -> Iterator[list[int]]:
+    """Count the problems handed to the solver (a constraint-generation solve: one per
+    round)."""
+    real, count = lmi._solve_retrying, [0]
+
+    def counted(*a: Any, **kw: Any) -> Any:
+        count[0] += 1
+        return real(*a, **kw)
+
+    lmi._solve_retrying = counted
+    try:
+        yield count
+    finally:
+        lmi._solve_retrying = real
 
 
 @contextmanager
@@ -141,7 +188,13 @@ def recording(mode: str) -> Iterator[list[Any]]:
 
 
 def measure(fun: Callable[[], Any], mode: str) -> tuple[dict[str, float], Any]:
-    with recording(mode) as infos, timing_verify() as checks, per_vertex(mode == "pervertex"):
+    with (
+        recording(mode) as infos,
+        timing_verify() as checks,
+        per_vertex(mode == "pervertex"),
+        all_vertices(mode == "allvert"),
+        counting_rounds() as rounds,
+    ):
         tic, cpu = time.perf_counter(), time.process_time()
         out = fun()
         wall, cpu = time.perf_counter() - tic, time.process_time() - cpu
@@ -151,8 +204,8 @@ def measure(fun: Callable[[], Any], mode: str) -> tuple[dict[str, float], Any]:
     solve = sum(min(i.solve_time, w) for i, w, _ in infos)
     problems = len({key for _, _, key in infos})
     return {
-        "wall": wall, "cpu": cpu, "n": len(infos), "problems": problems,
-        "compile": inside - solve, "solve": solve, "verify": checks[0],
+        "wall": wall, "cpu": cpu, "n": len(infos), "problems": problems, "rounds": rounds[0],
+        "compile": inside - solve - checks[1], "solve": solve, "verify": checks[0] + checks[1],
         "other": wall - inside - checks[0],
     }, out  # fmt: skip
 
@@ -160,7 +213,8 @@ def measure(fun: Callable[[], Any], mode: str) -> tuple[dict[str, float], Any]:
 def row(task: str, k: int, V: int, mode: str, m: dict[str, float], note: str) -> list[str]:
     return [
         task, str(k), str(V), mode, f"{m['wall']:.2f}", f"{m['cpu']:.2f}",
-        f"{int(m['n'])}/{int(m['problems'])}", f"{m['compile']:.2f}", f"{m['solve']:.2f}",
+        f"{int(m['n'])}/{int(m['problems'])}", str(int(m["rounds"])), f"{m['compile']:.2f}",
+        f"{m['solve']:.2f}",
         f"{m['verify']:.2f}", f"{m['other']:.2f}",
         f"{1e3 * m['wall'] / max(m['n'], 1):.0f}", note,
     ]  # fmt: skip
@@ -173,6 +227,7 @@ def parse() -> argparse.Namespace:
     ap.add_argument("--fresh-max-vertices", type=int, default=None, help="default 32 (quick 8)")
     ap.add_argument("--const-max-vertices", type=int, default=None, help="default 8 (quick 4)")
     ap.add_argument("--pervertex-max-vertices", type=int, default=None, help="default all")
+    ap.add_argument("--allvert-max-vertices", type=int, default=256, help="default 256")
     ap.add_argument("--min-vertices", type=int, default=2, help="smallest vertex count")
     ap.add_argument("--only", choices=("codesign", "threshold"), default=None)
     ap.add_argument("--iterations", type=int, default=2, help="Algorithm 2 iterations")
@@ -198,7 +253,8 @@ def main() -> None:
         plant = tank_chain(k)
         poly = wm.JacobianPolytope.from_box(plant, -np.full(k, np.inf), np.full(k, np.inf))
         V = poly.n_vertices
-        modes = ["reuse"] + ["pervertex"] * (V <= args.pervertex_max_vertices)
+        modes = ["reuse"] + ["allvert"] * (32 <= V <= args.allvert_max_vertices)
+        modes += ["pervertex"] * (V <= args.pervertex_max_vertices)
         modes += ["fresh"] * (V <= args.fresh_max_vertices)
         modes += ["const"] * (V <= args.const_max_vertices)
         design = lambda poly=poly: wm.codesign(  # noqa: E731
@@ -221,16 +277,18 @@ def main() -> None:
                 rows.append(row("threshold", k, V, mode, m, f"threshold {th.threshold:.6g}"))
                 scale[("threshold", mode, V)] = m["cpu"]
             print(f"  {V:4d} vertices, {mode}: done", row_text(rows[-1]), flush=True)
-    head = ["task", "k", "vertices", "mode", "wall s", "cpu s", "solves/problems",
+    head = ["task", "k", "vertices", "mode", "wall s", "cpu s", "solves/problems", "rounds",
             "compile s", "solve s", "verify s", "other s", "wall ms/solve", "result"]  # fmt: skip
     print(table(head, rows))
     print(scaling(scale))
     print(
         "solves/problems: LMI solves and distinct cvxpy Problems among them (reuse: a "
-        "Problem re-solved with new parameter values); compile = wall inside "
+        "Problem re-solved with new parameter values); rounds: problems handed to the solver "
+        "(a constraint-generation solve takes one per round); compile = wall inside "
         "certify.lmi.solve minus the solver's time (cvxpy canonicalisation, parameter "
         "updates); solve = Clarabel's own time; verify = the independent numpy eigenvalue "
-        "checks; other = the rest (building the problems, sampling the polytope). Wall "
+        "checks and the working sets' checks at all vertices; other = the rest (building the "
+        "problems, sampling the polytope). Wall "
         "columns are wall-clock seconds; the scaling and the ratios below use cpu s. "
         "codesign includes its initial design."
     )
@@ -241,7 +299,7 @@ def scaling(scale: dict[tuple[str, str, int], float]) -> str:
     """Growth exponent p of cpu ~ vertices^p between the two largest vertex counts."""
     out = []
     for task in ("codesign", "threshold"):
-        for mode in ("reuse", "pervertex", "fresh", "const"):
+        for mode in ("reuse", "allvert", "pervertex", "fresh", "const"):
             pts = sorted((V, w) for (t, m_, V), w in scale.items() if t == task and m_ == mode)
             if len(pts) >= 2:
                 (v0, w0), (v1, w1) = pts[-2], pts[-1]
