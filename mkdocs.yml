@@ -29,6 +29,7 @@ nav:
       - Design algorithms: codesign.md
       - Closed-loop simulation: simulation.md
       - Detector thresholds: threshold.md
+      - LMIs over many vertices: lmi_scale.md
       - Certified detection (Theorem 1): guarantee.md
       - Preflight: preflight.md
       - Monte Carlo: montecarlo.md

@@ -33,6 +33,8 @@ __all__ = ["MIN_VERTICES", "VertexCondition", "solve_on_working_sets", "vertex_c
 #: Constraint generation for a condition over at least this many vertices (fewer: the
 #: whole set is one solve, as before).
 MIN_VERTICES = 32
+#: At most this fraction of the working set (and at least 4) is added per round.
+GROWTH = 0.5
 #: Attribute of a cvxpy constraint that carries its :class:`VertexCondition`.
 ATTR = "wmcasadi_vertex_condition"
 #: A vertex outside the working set is added when its smallest eigenvalue is below the worst
@@ -141,7 +143,7 @@ def _grow(conds: list[VertexCondition]) -> bool:
         # a few of the worst per round: the active vertices are few (Helly: at most one more
         # than the number of scalar unknowns), most violators are not
         if bad:
-            c.working = sorted({*c.working, *bad[: max(4, len(c.working) // 2)]})
+            c.working = sorted({*c.working, *bad[: max(4, int(GROWTH * len(c.working)))]})
             grown = True
     return grown
 
