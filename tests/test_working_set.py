@@ -148,3 +148,23 @@ def test_violated_ranks_the_vertices_outside_the_working_set():
     assert cond.violated() == [0, 1, 2, 3, 4]
     cond.working = [0]  # the worst on the working set is -5 < 0: nothing is worse
     assert cond.violated() == []
+
+
+def test_problem_reads_status_and_value_of_its_last_restriction(chain64):
+    """After a solve by constraint generation, problem.status and problem.value read as
+    after a solve on all vertices (the ellipsoid certificate reads problem.value)."""
+    V = np.array(chain64.vertices) - L6 @ chain64.plant.C
+    X = cp.Variable((6, 6), symmetric=True)
+    cons = vertex_psd(lambda A: rate_condition(A, X, 0.5), V, 1e-6 * np.eye(6))
+    problem = cp.Problem(cp.Minimize(cp.trace(X)), [*cons, X >> np.eye(6)])
+    with cone_counts() as counts:
+        info = lmi.solve(problem)
+    assert info.optimal and problem.status == "optimal" and max(counts) < 64
+    assert problem.value == pytest.approx(np.trace(X.value), rel=1e-7)
+    with all_vertices():
+        Y = cp.Variable((6, 6), symmetric=True)
+        full = vertex_psd(lambda A: rate_condition(A, Y, 0.5), V, 1e-6 * np.eye(6))
+        reference = cp.Problem(cp.Minimize(cp.trace(Y)), [*full, Y >> np.eye(6)])
+        lmi.solve(reference)
+    assert problem.value == pytest.approx(reference.value, rel=1e-6)
+    assert rate_min_eigs(V, X.value, 0.5).min() >= 1e-7

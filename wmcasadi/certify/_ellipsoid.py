@@ -30,6 +30,7 @@ import numpy as np
 from .._validation import FloatArray
 from ._blocks import bmat, symmetrize, tr
 from ._polydata import spectral_abscissa
+from ._vertex_lmi import vertex_psd
 from .lmi import MARGIN_TRIES, solve
 from .reach_results import EllipsoidCertificate
 from .verification import VERIFY_FRACTION, verify
@@ -171,7 +172,9 @@ class _EllipsoidLMI:
         sc = [1.0 / max(float(np.abs(np.atleast_2d(F)).max()), 1e-300) for F in functionals]
         w = np.asarray(weights, dtype=np.float64) / np.square(sc)
         w = w / w.max()
-        cons = [ellipsoid_condition(A, P, Es, mu, a) >> m * np.eye(d + k) for A in vertices]
+        cons = vertex_psd(
+            lambda A: ellipsoid_condition(A, P, Es, mu, a), vertices, m * np.eye(d + k)
+        )
         cons += [P >> m * np.eye(d), cp.sum(mu) <= a]
         cons += [cp.quad_form(z, P) <= 1 for z in z0s]
         for i, F in enumerate(functionals):

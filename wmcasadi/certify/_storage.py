@@ -27,6 +27,7 @@ import numpy as np
 
 from .._validation import FloatArray
 from ._polydata import CERTIFICATE_NORM_BOUND
+from ._vertex_lmi import vertex_psd
 from .conditions import rate_condition
 from .lmi import MARGIN_TRIES, is_infeasible, solve
 from .verification import VERIFY_FRACTION, SolveInfo, Verification, verify
@@ -84,7 +85,8 @@ def common_storage(
     last: StorageResult | None = None
     for factor in MARGIN_TRIES:
         mu = margin * factor
-        cons = [X >> np.eye(n)] + [_lmi(kind, A, X, G, M) >> mu * np.eye(n) for A in vertices]
+        lmis = vertex_psd(lambda A: _lmi(kind, A, X, G, M), vertices, mu * np.eye(n))
+        cons = [X >> np.eye(n), *lmis]
         info = solve(cp.Problem(cp.Minimize(0), cons), solver=solver, solver_options=solver_options)
         if info.status == cp.OPTIMAL_INACCURATE:  # an unbounded optimum: restrict ||X||
             bounded = [*cons, X << CERTIFICATE_NORM_BOUND * np.eye(n)]

@@ -108,7 +108,8 @@ def solve_on_working_sets(
     full problem's end (the caller treats it as it would the full problem's). When a
     restriction is not solved otherwise (a solver failure or limit, or unbounded), this call
     solves ``problem`` itself, on all vertices (the working set stays for the next call).
-    Returns the last solve's status with the times and iterations summed over the rounds.
+    Returns the last solve's status with the times and iterations summed over the rounds;
+    ``problem.status`` and ``problem.value`` are those of the last solve.
     """
     conds = [c for c in map(vertex_condition, problem.constraints) if c is not None]
     state = getattr(problem, ATTR, None)
@@ -121,7 +122,7 @@ def solve_on_working_sets(
     while True:
         info = total.add(solve_once(state["problem"]))
         if info.status.startswith("infeasible"):  # so is the full problem
-            return total.info(info)
+            return total.info(_publish(problem, state["problem"], info))
         # an inaccurate end still leaves a point: its violators grow the set as well, and
         # without any it stands for the full problem's (inaccurate) solution
         solved = info.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
@@ -129,8 +130,18 @@ def solve_on_working_sets(
         if not solved:  # not solved, or unbounded: all vertices, this once
             return total.info(total.add(solve_once(problem)))
         if not grown:
-            return total.info(info)
+            return total.info(_publish(problem, state["problem"], info))
         state["problem"] = _restricted(problem)
+
+
+def _publish(problem: cp.Problem, solved: cp.Problem, info: SolveInfo) -> SolveInfo:
+    """Give ``problem`` the status and optimal value of its restriction ``solved`` (the
+    variables, shared, already hold the solution), so that ``problem.status`` and
+    ``problem.value`` read as after a solve on all vertices. cvxpy keeps both in private
+    attributes, set here."""
+    problem._status = solved.status
+    problem._value = solved._value
+    return info
 
 
 def _grow(conds: list[VertexCondition]) -> bool:

@@ -29,6 +29,7 @@ from .._validation import FloatArray, check_positive
 from ..exceptions import CertificateError, InvalidInputError
 from ._ldi import ReachOptions
 from ._polydata import PolytopeData
+from ._vertex_lmi import vertex_psd
 from .conditions import detection_system, lower_gain_condition
 from .guarantee_results import DetectionGuarantee, DetectionStorage
 from .lmi import MARGIN_TRIES, solve
@@ -122,7 +123,9 @@ def _storage_at(
     """Q of eq. LMI_L_minus at this beta with the smallest storage; None unless verified."""
     n = V.shape[1]
     Q, sv = cp.Variable((n, n), symmetric=True), cp.Variable()
-    cons = [lower_gain_condition(A, Bb, Cb, Db, Q, beta) >> mu * np.eye(n + Bb.shape[1]) for A in V]
+    cons = vertex_psd(
+        lambda A: lower_gain_condition(A, Bb, Cb, Db, Q, beta), V, mu * np.eye(n + Bb.shape[1])
+    )
     cons.append(-Q >> mu * np.eye(n))
     if corners is None:
         cons.append(-Q << sv * np.eye(n))
@@ -158,7 +161,9 @@ def _max_beta(
     n, m = V.shape[1], Bb.shape[1]
     Q = cp.Variable((n, n), symmetric=True)
     beta = cp.Variable()
-    cons = [lower_gain_condition(A, Bb, Cb, Db, Q, beta) >> opts.margin * np.eye(n + m) for A in V]
+    cons = vertex_psd(
+        lambda A: lower_gain_condition(A, Bb, Cb, Db, Q, beta), V, opts.margin * np.eye(n + m)
+    )
     cons += [-Q >> opts.margin * np.eye(n), -Q << 1e4 * np.eye(n)]
     info = solve(
         cp.Problem(cp.Maximize(beta), cons), solver=opts.solver, solver_options=opts.solver_options
