@@ -18,6 +18,7 @@ from .._validation import FloatArray, as_matrix, check_positive
 from ..certify._blocks import symmetrize
 from ..certify._format import distinct
 from ..certify._polydata import CERTIFICATE_NORM_BOUND
+from ..certify._vertex_lmi import vertex_psds
 from ..certify.conditions import detection_system
 from ..certify.incremental import detection_gain_on
 from ..certify.lmi import failure_reason, is_infeasible
@@ -42,7 +43,7 @@ from ._common import (
 )
 from ._limits import BOUND_RTOL, fastest_modes, limits_checks
 from ._method import prepare
-from ._prop4 import largest_multiple, prop4_dual_lmi, ps_for
+from ._prop4 import largest_multiple, prop4_dual_matrix, ps_for
 from .check import verify_design
 from .result import DesignResult, IterationRecord
 
@@ -342,21 +343,29 @@ class _Prop5:
         # keep the certificates bounded: the optimum is often approached as ||Q|| grows, which
         # the solver reports as "inaccurate" (a restriction, so every certificate stays sound)
         cons += [-Q << self.bound * np.eye(n), Ps << self.bound * np.eye(n)]
-        for A in data.vertices:
+
+        def prop5(A: FloatArray) -> Any:
             Ab = detection_system(A, B, C, D, K, L, np.eye(m))[0]
             M11 = Q @ Q0 + Q0 @ Q - self.Q0Q0 + he(Q @ Ab) + Cb.T @ Cb - mu * np.eye(n)
             M22 = he(Gv.T @ self.MG0) - self.G0MG0 - beta * np.eye(m) - mu * np.eye(m)
-            prop5 = cp.bmat(
-                [
-                    [M11, Cb.T @ D @ Gv, -Q],
-                    [(Cb.T @ D @ Gv).T, M22, (Bl @ Gv).T],
-                    [-Q, Bl @ Gv, np.eye(n)],
-                ]
+            return symmetrize(
+                cp.bmat(
+                    [
+                        [M11, Cb.T @ D @ Gv, -Q],
+                        [(Cb.T @ D @ Gv).T, M22, (Bl @ Gv).T],
+                        [-Q, Bl @ Gv, np.eye(n)],
+                    ]
+                )
             )
-            cons.append(symmetrize(prop5) >> 0)
-            cons.append(
-                prop4_dual_lmi(A, data.plant, Ps, K @ Ps, Gv, ctx.alpha_d, ctx.eps, ctx.output, mu)
+
+        def prop4(A: FloatArray) -> Any:
+            return prop4_dual_matrix(
+                A, data.plant, Ps, K @ Ps, Gv, ctx.alpha_d, ctx.eps, ctx.output
             )
+
+        p = D.shape[0]
+        # vertex by vertex, Proposition 5 then 4, at few vertices (certify._vertex_lmi)
+        cons += vertex_psds([(prop5, 0.0), (prop4, mu * np.eye(n + m + p))], data.vertices)
         self.G_prev = cp.Parameter((m, m))
         # proximal term: makes each optimum unique (the plain LMI optimum is degenerate and
         # ends "inaccurate"); the previous iterate still scores beta_prev, so beta_i never drops
