@@ -116,10 +116,14 @@ def solve_on_working_sets(
     if state is None:
         for c in conds:
             c.working = sorted(c.initial)
-        state = {"problem": _restricted(problem)}
+        state = {}
         setattr(problem, ATTR, state)
     total = _Total()
     while True:
+        # rebuilt when a set grew, here or in another problem sharing a condition
+        sets = [tuple(c.working) for c in conds]
+        if state.get("sets") != sets:
+            state["problem"], state["sets"] = _restricted(problem), sets
         info = total.add(solve_once(state["problem"]))
         if info.status.startswith("infeasible"):  # so is the full problem
             return total.info(_publish(problem, state["problem"], info))
@@ -131,7 +135,6 @@ def solve_on_working_sets(
             return total.info(total.add(solve_once(problem)))
         if not grown:
             return total.info(_publish(problem, state["problem"], info))
-        state["problem"] = _restricted(problem)
 
 
 def _publish(problem: cp.Problem, solved: cp.Problem, info: SolveInfo) -> SolveInfo:
