@@ -36,6 +36,7 @@ import numpy as np
 __all__ = [
     "Compiled",
     "compile_function",
+    "compile_library",
     "find_compiler",
     "cache_dir",
     "bind",
@@ -159,6 +160,25 @@ def compile_function(
         while len(_loaded) > _MAX_LOADED:
             _loaded.popitem(last=False)
         return out
+
+
+def compile_library(name: str, source: str) -> tuple[str | None, str]:
+    """C ``source`` (no CasADi API: the caller loads it with ``ctypes``) compiled into a
+    shared library, cached on disk as :func:`compile_function`'s: its path and the path
+    again as the note, or None and why (no compiler, or the compiler's error)."""
+    cc = find_compiler()
+    if cc is None:
+        wanted = os.environ.get("CC") or "gcc"
+        return None, f"no C compiler found ({wanted!r} is not on the PATH)"
+    key = hashlib.sha256(
+        "\n".join([source, _compiler_id(cc), " ".join(COMPILE_FLAGS)]).encode()
+    ).hexdigest()
+    lib = cache_dir() / f"{name}_{key[:24]}.so"
+    if not lib.exists():
+        error = _build(lib, source, cc)
+        if error:
+            return None, error
+    return str(lib), str(lib)
 
 
 def _load(f: ca.Function, key: str, source: str, cc: str, options: dict[str, Any]) -> Compiled:

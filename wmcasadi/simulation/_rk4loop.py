@@ -30,6 +30,7 @@ from ..gains import Gains
 from ..model.plant import Plant
 from ..signals._compiled import bind, compile_function
 from ..signals.watermarks import Watermark
+from ._lanes import LaneKernel, lane_kernel
 from ._loop import Layout, _single_run_functions
 
 __all__ = ["Rk4Loop", "Rk4Settings", "LeanChunk", "RK4_CHUNK_STEPS", "rk4_chunk"]
@@ -133,15 +134,18 @@ class Rk4Loop:
         B = self.batch_size
         self.steps = rk4_chunk(n_steps)
         step, out1 = rk4_step_function(plant, gains, watermark, lay, self.dt, int(substeps))
-        compiled = compile_function(step.mapaccum("rk4_run", self.steps))
-        self._run = compiled.function
-        self.solver = Rk4Settings(
-            int(substeps), self.dt / substeps, compiled.backend, compiled.note
-        )
-        if compiled.backend != "c":
+        self._kernel: LaneKernel | None
+        self._kernel, note = lane_kernel(step)
+        backend = "c"
+        if self._kernel is None:  # CasADi's generated code, or its VM
+            compiled = compile_function(step.mapaccum("rk4_run", self.steps))
+            self._run, backend, note = compiled.function, compiled.backend, compiled.note
+            self._buf, self._eval = self._run.buffer()
+        self.solver = Rk4Settings(int(substeps), self.dt / substeps, backend, note)
+        if backend != "c":
             warnings.warn(
                 f"integrator='rk4' runs on CasADi's virtual machine, about 25x slower than "
-                f"compiled C: {compiled.note} (install gcc or set $CC)",
+                f"compiled C: {note} (install gcc or set $CC)",
                 UserWarning,
                 stacklevel=2,
             )
@@ -154,8 +158,13 @@ class Rk4Loop:
         self._out = np.zeros((B, C, 1 + lay.n_out))
         self._pads = [np.zeros((C, step.size1_in(i))) for i in range(1, 5)]  # short calls
         self._lock = threading.Lock()  # one buffer object per loop: one caller at a time
-        self._buf, self._eval = self._run.buffer()
         self._bound_out: tuple[Any, ...] = ()
+        n_out = 1 + lay.n_out
+        self._all_rows = np.arange(n_out, dtype=np.intc)
+        os_ = lay.out_slices()
+        lean = [0, *range(1 + os_["y_sent"].start, 1 + os_["y_sent"].stop),
+                *range(1 + os_["xi"].start, 1 + os_["xi"].stop)]  # fmt: skip
+        self._lean_rows = np.array(lean, dtype=np.intc)
 
     def advance_lean(self, S: FloatArray, blk: Any, bound: float) -> LeanChunk | None:
         """As :meth:`advance`, keeping only what a summary needs, run by run from buffers
@@ -163,6 +172,14 @@ class Rk4Loop:
         and ``xi``.  None if a state is non-finite or beyond ``bound`` (the caller then runs
         :meth:`advance` to locate it)."""
         L, lay = blk.attack.shape[1], self.layout
+        if self._kernel is not None:
+            S = np.array(S, dtype=np.float64, order="C")  # advanced in place
+            out = np.empty((self.batch_size, L, self._lean_rows.size))
+            if not self._kernel(S, _pieces(blk, L), len(blk.theta) == 1, None, out,
+                                self._lean_rows, bound):  # fmt: skip
+                return None
+            p = lay.p
+            return LeanChunk(S, out[:, :, 0], out[:, :, 1 : 1 + p], out[:, :, 1 + p :])
         os_ = lay.out_slices()
         ys, xs = os_["y_sent"], os_["xi"]
         B = self.batch_size
@@ -206,8 +223,23 @@ class Rk4Loop:
         the states after each step ``(B, L, n_s)`` and the step outputs ``(B, L, 1 +
         n_out)``, written in place.  The returned arrays are reused by the next call."""
         L = blk.attack.shape[1]
+        if self._kernel is not None:
+            B, n_out = self.batch_size, self._all_rows.size
+            S = np.array(S, dtype=np.float64, order="C")
+            after, out = np.empty((B, L, self.layout.n_s)), np.empty((B, L, n_out))
+            self._kernel(S, _pieces(blk, L), len(blk.theta) == 1, after, out,
+                         self._all_rows, np.inf)  # fmt: skip
+            return after, out
         s = np.ascontiguousarray(S, dtype=np.float64)
         with self._lock:
             for b in range(self.batch_size):
                 self._call(s[b], blk, b, L, self._after[b], self._out[b])
         return self._after[:, :L], self._out[:, :L]
+
+
+def _pieces(blk: Any, L: int) -> list[FloatArray]:
+    """A block's inputs as the lane kernel's dense arrays: noise, xi and attack rows
+    ``(B, L, rows)``, and the anchors ``(B, L, n_theta)`` or, shared, ``(L, n_theta)``."""
+    theta = blk.theta[0] if len(blk.theta) == 1 else np.stack(blk.theta)
+    return [np.stack(blk.noise), np.stack(blk.xi), np.ascontiguousarray(blk.attack),
+            np.ascontiguousarray(theta, dtype=np.float64)]  # fmt: skip

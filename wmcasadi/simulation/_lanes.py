@@ -1,0 +1,239 @@
+r"""The fast path's step, emitted as C that advances :data:`LANES` runs side by side.
+
+CasADi's code generator writes an SX Function as scalar C (one run at a time; ``map``
+calls it run after run), which leaves the CPU's vector units idle.  This module walks the
+step Function's instruction list (``Function.instruction_id`` / ``_input`` / ``_output`` /
+``_constant``) and writes every instruction as a loop over :data:`LANES` runs
+(``w[o][j] = w[a][j] + w[b][j]``), which the C compiler turns into SIMD instructions, and
+the steps of a whole chunk as one loop around it, so that a call advances ``B`` runs by
+``L`` steps without leaving C.  The operations and their order are those of CasADi's
+virtual machine (the same IEEE operations, the same libm calls, no contraction), so the
+numbers are the VM's bit for bit (tests/test_fastpath.py); an instruction outside
+:data:`_BINARY` / :data:`_UNARY` makes :func:`lane_source` return None and the caller keeps
+CasADi's own generated code.
+
+The kernel's arguments (``B`` runs of ``L`` steps, all arrays C-contiguous float64):
+``S (B, n_s)`` states, updated in place; ``W (B, L, n_w)``, ``XI (B, L, m)``, ``ATT (B, L,
+n_att)``, ``TH`` (``(B, L, n_theta)``, or one ``(L, n_theta)`` shared: ``th_stride`` 0);
+``AFTER (B, L, n_s)`` the states after each step, or NULL; ``OUT (B, L, n_sel)`` the step
+outputs of rows ``sel``; ``bound`` and ``bad (B,)``: 1 for a run whose state became
+non-finite or left ``[-bound, bound]`` in this call.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Sequence
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from .._validation import FloatArray
+from ..signals._compiled import compile_library
+
+__all__ = ["LANES", "LaneKernel", "lane_kernel", "lane_source"]
+
+#: Runs advanced side by side, two AVX2 registers of doubles per instruction: on the
+#: robot's loop 4 and 8 lanes took the same CPU time per run-step (85-87 ns, against 114-123
+#: ns for CasADi's scalar code), 16 lanes 112 ns (the work arrays no longer fit the
+#: registers and L1 as well).
+LANES = 8
+
+# Printed as CasADi's VM computes them (casadi/core/calculus.hpp): x, y are lane values.
+_BINARY = {
+    ca.OP_ADD: "{x}+{y}",
+    ca.OP_SUB: "{x}-{y}",
+    ca.OP_MUL: "{x}*{y}",
+    ca.OP_DIV: "{x}/{y}",
+    ca.OP_LT: "(double)({x}<{y})",
+    ca.OP_LE: "(double)({x}<={y})",
+    ca.OP_EQ: "(double)({x}=={y})",
+    ca.OP_NE: "(double)({x}!={y})",
+    ca.OP_AND: "(double)({x}&&{y})",
+    ca.OP_OR: "(double)({x}||{y})",
+    ca.OP_IF_ELSE_ZERO: "({x}==0 ? 0. : {y})",
+    ca.OP_POW: "pow({x},{y})",
+    ca.OP_CONSTPOW: "pow({x},{y})",
+}
+_UNARY = {
+    ca.OP_ASSIGN: "{x}",
+    ca.OP_NEG: "-{x}",
+    ca.OP_TWICE: "{x}+{x}",
+    ca.OP_SQ: "{x}*{x}",
+    ca.OP_INV: "1./{x}",
+    ca.OP_NOT: "(double)(!{x})",
+    ca.OP_FABS: "fabs({x})",
+    ca.OP_SQRT: "sqrt({x})",
+    ca.OP_EXP: "exp({x})",
+    ca.OP_LOG: "log({x})",
+    ca.OP_SIN: "sin({x})",
+    ca.OP_COS: "cos({x})",
+    ca.OP_TAN: "tan({x})",
+    ca.OP_TANH: "tanh({x})",
+    ca.OP_ATAN: "atan({x})",
+}
+
+_HEAD = """\
+#include <math.h>
+#define NL {lanes}
+typedef double lane_t[NL];
+
+/* {n_in} inputs (s, w, xi, att, theta), 2 outputs (s_next, out) of one run's step;
+   compiled for AVX2 and for the baseline CPU, chosen when the library is loaded */
+#if defined(__x86_64__) && defined(__has_attribute)
+#if __has_attribute(target_clones)
+__attribute__((target_clones("avx2", "default")))
+#endif
+#endif
+int {name}(int B, int L, double *S, const double *W, const double *XI,
+           const double *ATT, const double *TH, long th_stride, double *AFTER,
+           double *OUT, const int *sel, int n_sel, double bound, int *bad)
+{{
+  lane_t w[{n_w}], s[{n_s}], sn[{n_s}], o[{n_out}], bd;
+  long run[NL];
+  int g, j, k, r, nb;
+  for (g = 0; g < B; g += NL) {{
+    nb = B - g < NL ? B - g : NL;
+    for (j = 0; j < NL; ++j) {{ run[j] = j < nb ? g + j : g; bd[j] = 0.; }}
+    for (r = 0; r < {n_s}; ++r) for (j = 0; j < NL; ++j) s[r][j] = S[run[j] * {n_s} + r];
+    for (k = 0; k < L; ++k) {{
+"""
+
+_TAIL = """\
+      for (r = 0; r < {n_s}; ++r) for (j = 0; j < NL; ++j) {{
+        s[r][j] = sn[r][j];
+        bd[j] = (sn[r][j] <= bound && sn[r][j] >= -bound) ? bd[j] : 1.;
+      }}
+      if (AFTER) for (j = 0; j < nb; ++j) for (r = 0; r < {n_s}; ++r)
+        AFTER[(run[j] * L + k) * {n_s} + r] = sn[r][j];
+      for (j = 0; j < nb; ++j) for (r = 0; r < n_sel; ++r)
+        OUT[(run[j] * L + k) * n_sel + r] = o[sel[r]][j];
+    }}
+    for (j = 0; j < nb; ++j) {{
+      bad[g + j] = bd[j] != 0.;
+      for (r = 0; r < {n_s}; ++r) S[(g + j) * {n_s} + r] = s[r][j];
+    }}
+  }}
+  return 0;
+}}
+"""
+
+
+def _read(i: int, nz: int, sizes: list[int]) -> str:
+    """The C expression of lane ``j``'s element ``nz`` of step input ``i`` at step ``k``."""
+    if i == 0:
+        return f"s[{nz}][j]"
+    name = ("W", "XI", "ATT", "TH")[i - 1]
+    if i == 4:
+        return f"TH[run[j] * th_stride + (long)k * {sizes[4]} + {nz}]"
+    return f"{name}[(run[j] * L + k) * {sizes[i]} + {nz}]"
+
+
+def _literal(value: float) -> str:
+    """An exact C literal (hexadecimal: no rounding in the conversion)."""
+    v = float(value)
+    if v != v:
+        return "NAN"
+    if v in (float("inf"), float("-inf")):
+        return "INFINITY" if v > 0 else "-INFINITY"
+    return v.hex()
+
+
+def lane_source(step: ca.Function, name: str) -> str | None:
+    """C source of the lane kernel ``name`` for ``step`` ``(s, w, xi, att, theta) ->
+    (s_next, out)`` (dense column vectors), or None if it holds an operation this emitter
+    does not print."""
+    sizes = [step.nnz_in(i) for i in range(step.n_in())]
+    n_s, n_out = step.nnz_out(0), step.nnz_out(1)
+    if step.n_in() != 5 or step.n_out() != 2 or sizes[0] != n_s:
+        return None
+    if any(not step.sparsity_in(i).is_dense() for i in range(5)):
+        return None
+    body = []
+    for k in range(step.n_instructions()):
+        op, out = step.instruction_id(k), step.instruction_output(k)
+        arg = step.instruction_input(k)
+        if op == ca.OP_INPUT:
+            expr = _read(arg[0], arg[1], sizes)
+            body.append(f"w[{out[0]}][j] = {expr};")
+        elif op == ca.OP_OUTPUT:
+            target = "sn" if out[0] == 0 else "o"
+            body.append(f"{target}[{out[1]}][j] = w[{arg[0]}][j];")
+        elif op == ca.OP_CONST:
+            body.append(f"w[{out[0]}][j] = {_literal(step.instruction_constant(k))};")
+        elif op in _BINARY:
+            expr = _BINARY[op].format(x=f"w[{arg[0]}][j]", y=f"w[{arg[1]}][j]")
+            body.append(f"w[{out[0]}][j] = {expr};")
+        elif op in _UNARY:
+            body.append(f"w[{out[0]}][j] = {_UNARY[op].format(x=f'w[{arg[0]}][j]')};")
+        else:
+            return None
+    loops = "".join(f"      for (j = 0; j < NL; ++j) {line}\n" for line in body)
+    n_w = 1 + max((max(step.instruction_output(k)) for k in range(step.n_instructions())
+                   if step.instruction_id(k) != ca.OP_OUTPUT), default=0)  # fmt: skip
+    fmt = dict(lanes=LANES, name=name, n_in=5, n_w=n_w, n_s=n_s,
+               n_out=max(n_out, 1))  # fmt: skip
+    return _HEAD.format(**fmt) + loops + _TAIL.format(**fmt)
+
+
+class LaneKernel:
+    """The compiled lane kernel of one step Function, called through ``ctypes`` on numpy
+    memory (the GIL is released during a call)."""
+
+    def __init__(self, library: str, name: str, n_s: int, widths: tuple[int, ...]) -> None:
+        fun = getattr(ctypes.CDLL(library), name)
+        P = ctypes.c_void_p
+        fun.argtypes = [ctypes.c_int, ctypes.c_int, P, P, P, P, P, ctypes.c_long, P, P, P,
+                        ctypes.c_int, ctypes.c_double, P]  # fmt: skip
+        fun.restype = ctypes.c_int
+        self._fun, self.n_s, self.widths = fun, n_s, widths
+
+    def __call__(
+        self,
+        S: FloatArray,
+        inputs: Sequence[FloatArray],
+        shared_theta: bool,
+        after: FloatArray | None,
+        out: FloatArray,
+        sel: NDArray[np.intc],
+        bound: float,
+    ) -> bool:
+        """Advance the runs of ``S`` ``(B, n_s)`` (in place) by ``L`` steps with ``inputs``
+        ``(W, XI, ATT, TH)``, each ``(B, L, width)`` (``TH`` ``(L, width)`` if
+        ``shared_theta``), writing ``after`` (or not, None) and the rows ``sel`` of the
+        step outputs into ``out`` ``(B, L, len(sel))``.  False if a state of a run became
+        non-finite or left ``[-bound, bound]``."""
+        B, L = out.shape[0], out.shape[1]
+        arrays: list[np.ndarray[Any, Any]] = [S, *inputs, out, sel]
+        if after is not None:
+            arrays.append(after)
+        for a in arrays:  # the C code indexes them as dense C-order arrays
+            if not a.flags.c_contiguous:
+                raise ValueError("lane kernel arrays must be C-contiguous")
+        for a, width in zip(inputs, self.widths, strict=True):
+            if a.shape[-1] != width or a.dtype != np.float64:
+                raise ValueError(f"lane kernel input of width {width} got {a.shape} {a.dtype}")
+        th_stride = 0 if shared_theta else L * self.widths[3]
+        bad = np.zeros(B, dtype=np.intc)
+        self._fun(B, L, S.ctypes.data, *(a.ctypes.data for a in inputs), th_stride,
+                  None if after is None else after.ctypes.data, out.ctypes.data,
+                  sel.ctypes.data, sel.size, bound, bad.ctypes.data)  # fmt: skip
+        return not bad.any()
+
+
+def lane_kernel(step: ca.Function, name: str = "rk4_lanes") -> tuple[LaneKernel | None, str]:
+    """The lane kernel of ``step`` compiled and loaded, or None and why not (an operation
+    :func:`lane_source` does not print, no compiler, or the compiler's error)."""
+    source = lane_source(step, name)
+    if source is None:
+        return None, "the step holds an operation the lane emitter does not print"
+    library, note = compile_library(name, source)
+    if library is None:
+        return None, note
+    widths = tuple(step.nnz_in(i) for i in range(1, 5))
+    try:
+        return LaneKernel(library, name, step.nnz_out(0), widths), note
+    except OSError as exc:  # a corrupt or foreign library in the cache
+        return None, f"could not load {library}: {exc}"
