@@ -117,6 +117,16 @@ def _bound_vector(name: str, value: Any, size: int) -> FloatArray:
     return vec
 
 
+def _symmetric(rng: np.random.Generator, shape: tuple[int, int]) -> FloatArray:
+    """``rng.uniform(-1.0, 1.0, shape)`` bit for bit (numpy computes ``low + (high - low)
+    * u`` from the same doubles u), in place: 0.19-0.23 ms against 0.26-0.29 ms per run
+    of 10,001 samples of the robot (omega, nu)."""
+    out = rng.random(shape)
+    out *= 2.0
+    out -= 1.0
+    return out
+
+
 @dataclass(frozen=True)
 class UniformNoise(Noise):
     """Independent uniform noise per component and per sample step.
@@ -146,7 +156,7 @@ class UniformNoise(Noise):
         the same noise on a common prefix whatever the horizon."""
         w = _bound_vector("w_max", self.w_max, n_states)
         v = _bound_vector("v_max", self.v_max, n_outputs)
-        draws = rng.uniform(-1.0, 1.0, size=(n_samples, n_states + n_outputs)).T
+        draws = _symmetric(rng, (n_samples, n_states + n_outputs)).T
         return draws[:n_states] * w[:, None], draws[n_states:] * v[:, None]
 
     def sampler(
@@ -158,7 +168,7 @@ class UniformNoise(Noise):
         v = _bound_vector("v_max", self.v_max, n_outputs)[:, None]
 
         def take(k: int) -> tuple[FloatArray, FloatArray]:
-            draws = rng.uniform(-1.0, 1.0, size=(k, n_states + n_outputs)).T
+            draws = _symmetric(rng, (k, n_states + n_outputs)).T
             return draws[:n_states] * w, draws[n_states:] * v
 
         return take
@@ -170,7 +180,13 @@ class UniformNoise(Noise):
         w = _bound_vector("w_max", self.w_max, n_states)
         v = _bound_vector("v_max", self.v_max, n_outputs)
         scale = np.concatenate([w, v])
-        return lambda k: rng.uniform(-1.0, 1.0, size=(k, n_states + n_outputs)) * scale
+
+        def rows(k: int) -> FloatArray:
+            out = _symmetric(rng, (k, n_states + n_outputs))
+            out *= scale
+            return out
+
+        return rows
 
     def euclidean_bounds(self, n_states: int, n_outputs: int) -> tuple[float, float]:
         """``(||w_max||_2, ||v_max||_2)``: sqrt(n) w_max for a scalar bound."""

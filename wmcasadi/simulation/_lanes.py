@@ -3,14 +3,15 @@ r"""The fast path's step, emitted as C that advances :data:`LANES` runs side by 
 CasADi's code generator writes an SX Function as scalar C (one run at a time; ``map``
 calls it run after run), which leaves the CPU's vector units idle.  This module walks the
 step Function's instruction list (``Function.instruction_id`` / ``_input`` / ``_output`` /
-``_constant``) and writes every instruction as a loop over :data:`LANES` runs
-(``w[o][j] = w[a][j] + w[b][j]``), which the C compiler turns into SIMD instructions, and
-the steps of a whole chunk as one loop around it, so that a call advances ``B`` runs by
-``L`` steps without leaving C.  The operations and their order are those of CasADi's
-virtual machine (the same IEEE operations, the same libm calls, no contraction), so the
-numbers are the VM's bit for bit (tests/test_fastpath.py); an instruction outside
-:data:`_BINARY` / :data:`_UNARY` makes :func:`lane_source` return None and the caller keeps
-CasADi's own generated code.
+``_constant``) and writes every instruction for :data:`LANES` runs at once (``w4 = w2 +
+w3`` on vectors of GCC's vector extension; libm functions and comparisons lane by lane),
+which the C compiler turns into SIMD instructions, and the steps of a whole chunk as one
+loop around it, so that a call advances ``B`` runs by ``L`` steps without leaving C.  The
+operations and their order are those of CasADi's virtual machine (the same IEEE
+operations, the same libm calls, no contraction), so the numbers are the VM's bit for bit
+(tests/test_fastpath.py); an instruction outside ``_VECTOR`` / ``_BINARY`` / ``_UNARY``
+makes :func:`lane_source` return None, and a compiler without the vector extension fails
+the build: the caller then keeps CasADi's own generated code.
 
 The kernel's arguments (``B`` runs of ``L`` steps, all arrays C-contiguous float64):
 ``S (B, n_s)`` states, updated in place; ``W (B, L, n_w)``, ``XI (B, L, m)``, ``ATT (B, L,
@@ -35,18 +36,27 @@ from ..signals._compiled import compile_library
 
 __all__ = ["LANES", "LaneKernel", "lane_kernel", "lane_source"]
 
-#: Runs advanced side by side, two AVX2 registers of doubles per instruction: on the
-#: robot's loop 4 and 8 lanes took the same CPU time per run-step (85-87 ns, against 114-123
-#: ns for CasADi's scalar code), 16 lanes 112 ns (the work arrays no longer fit the
-#: registers and L1 as well).
-LANES = 8
+#: Runs advanced side by side, one AVX2 register of doubles per value (GCC's vector
+#: extension: the compiler keeps the step's values in registers, as in CasADi's scalar
+#: code).  On the robot's loop, CPU time per run-step: 2, 4 and 8 lanes 72 ns, CasADi's
+#: scalar code 115-125 ns; the 8 libm cosines per step are about half of the 72 ns.
+LANES = 4
 
-# Printed as CasADi's VM computes them (casadi/core/calculus.hpp): x, y are lane values.
+# Printed as CasADi's VM computes them (casadi/core/calculus.hpp).  _VECTOR: whole-vector
+# expressions of GCC's vector extension (x, y: vector variables); _BINARY and _UNARY: one
+# lane (x, y: lane values), written as a loop over the lanes.
+_VECTOR = {
+    ca.OP_ADD: "{x} + {y}",
+    ca.OP_SUB: "{x} - {y}",
+    ca.OP_MUL: "{x} * {y}",
+    ca.OP_DIV: "{x} / {y}",
+    ca.OP_ASSIGN: "{x}",
+    ca.OP_NEG: "-{x}",
+    ca.OP_TWICE: "{x} + {x}",
+    ca.OP_SQ: "{x} * {x}",
+    ca.OP_INV: "bc(1.) / {x}",
+}
 _BINARY = {
-    ca.OP_ADD: "{x}+{y}",
-    ca.OP_SUB: "{x}-{y}",
-    ca.OP_MUL: "{x}*{y}",
-    ca.OP_DIV: "{x}/{y}",
     ca.OP_LT: "(double)({x}<{y})",
     ca.OP_LE: "(double)({x}<={y})",
     ca.OP_EQ: "(double)({x}=={y})",
@@ -58,11 +68,6 @@ _BINARY = {
     ca.OP_CONSTPOW: "pow({x},{y})",
 }
 _UNARY = {
-    ca.OP_ASSIGN: "{x}",
-    ca.OP_NEG: "-{x}",
-    ca.OP_TWICE: "{x}+{x}",
-    ca.OP_SQ: "{x}*{x}",
-    ca.OP_INV: "1./{x}",
     ca.OP_NOT: "(double)(!{x})",
     ca.OP_FABS: "fabs({x})",
     ca.OP_SQRT: "sqrt({x})",
@@ -78,7 +83,13 @@ _UNARY = {
 _HEAD = """\
 #include <math.h>
 #define NL {lanes}
-typedef double lane_t[NL];
+typedef double vd __attribute__((vector_size(NL * sizeof(double))));
+
+static inline vd bc(double c) {{
+  vd r;
+  for (int j = 0; j < NL; ++j) r[j] = c;
+  return r;
+}}
 
 /* {n_in} inputs (s, w, xi, att, theta), 2 outputs (s_next, out) of one run's step;
    compiled for AVX2 and for the baseline CPU, chosen when the library is loaded */
@@ -91,21 +102,27 @@ int {name}(int B, int L, double *S, const double *W, const double *XI,
            const double *ATT, const double *TH, long th_stride, double *AFTER,
            double *OUT, const int *sel, int n_sel, double bound, int *bad)
 {{
-  lane_t w[{n_w}], s[{n_s}], sn[{n_s}], o[{n_out}], bd;
-  long run[NL];
+  vd {work};
+  vd s[{n_s}], sn[{n_s}], o[{n_out}], bd;
+  long run[NL], o1[NL], o2[NL], o3[NL], o4[NL];
   int g, j, k, r, nb;
   for (g = 0; g < B; g += NL) {{
     nb = B - g < NL ? B - g : NL;
     for (j = 0; j < NL; ++j) {{ run[j] = j < nb ? g + j : g; bd[j] = 0.; }}
     for (r = 0; r < {n_s}; ++r) for (j = 0; j < NL; ++j) s[r][j] = S[run[j] * {n_s} + r];
     for (k = 0; k < L; ++k) {{
+      for (j = 0; j < NL; ++j) {{
+        o1[j] = (run[j] * L + k) * {n_1};
+        o2[j] = (run[j] * L + k) * {n_2};
+        o3[j] = (run[j] * L + k) * {n_3};
+        o4[j] = run[j] * th_stride + (long)k * {n_4};
+      }}
 """
 
 _TAIL = """\
-      for (r = 0; r < {n_s}; ++r) for (j = 0; j < NL; ++j) {{
-        s[r][j] = sn[r][j];
+      for (r = 0; r < {n_s}; ++r) for (j = 0; j < NL; ++j)
         bd[j] = (sn[r][j] <= bound && sn[r][j] >= -bound) ? bd[j] : 1.;
-      }}
+      for (r = 0; r < {n_s}; ++r) s[r] = sn[r];
       if (AFTER) for (j = 0; j < nb; ++j) for (r = 0; r < {n_s}; ++r)
         AFTER[(run[j] * L + k) * {n_s} + r] = sn[r][j];
       for (j = 0; j < nb; ++j) for (r = 0; r < n_sel; ++r)
@@ -121,14 +138,10 @@ _TAIL = """\
 """
 
 
-def _read(i: int, nz: int, sizes: list[int]) -> str:
-    """The C expression of lane ``j``'s element ``nz`` of step input ``i`` at step ``k``."""
-    if i == 0:
-        return f"s[{nz}][j]"
-    name = ("W", "XI", "ATT", "TH")[i - 1]
-    if i == 4:
-        return f"TH[run[j] * th_stride + (long)k * {sizes[4]} + {nz}]"
-    return f"{name}[(run[j] * L + k) * {sizes[i]} + {nz}]"
+def _read(i: int, nz: int) -> str:
+    """The C expression of lane ``j``'s element ``nz`` of step input ``i`` (1-4) at step
+    ``k``."""
+    return f"{('W', 'XI', 'ATT', 'TH')[i - 1]}[o{i}[j] + {nz}]"
 
 
 def _literal(value: float) -> str:
@@ -151,30 +164,37 @@ def lane_source(step: ca.Function, name: str) -> str | None:
         return None
     if any(not step.sparsity_in(i).is_dense() for i in range(5)):
         return None
-    body = []
+    body, used = [], {0}
+    lanes = "for (j = 0; j < NL; ++j) "
     for k in range(step.n_instructions()):
         op, out = step.instruction_id(k), step.instruction_output(k)
         arg = step.instruction_input(k)
+        o = f"w{out[0]}"
+        if op != ca.OP_OUTPUT:
+            used.add(out[0])
         if op == ca.OP_INPUT:
-            expr = _read(arg[0], arg[1], sizes)
-            body.append(f"w[{out[0]}][j] = {expr};")
+            if arg[0] == 0:
+                body.append(f"{o} = s[{arg[1]}];")
+            else:
+                body.append(f"{lanes}{o}[j] = {_read(arg[0], arg[1])};")
         elif op == ca.OP_OUTPUT:
-            target = "sn" if out[0] == 0 else "o"
-            body.append(f"{target}[{out[1]}][j] = w[{arg[0]}][j];")
+            body.append(f"{'sn' if out[0] == 0 else 'o'}[{out[1]}] = w{arg[0]};")
         elif op == ca.OP_CONST:
-            body.append(f"w[{out[0]}][j] = {_literal(step.instruction_constant(k))};")
+            body.append(f"{o} = bc({_literal(step.instruction_constant(k))});")
+        elif op in _VECTOR:
+            y = f"w{arg[1]}" if len(arg) > 1 else ""
+            body.append(f"{o} = {_VECTOR[op].format(x=f'w{arg[0]}', y=y)};")
         elif op in _BINARY:
-            expr = _BINARY[op].format(x=f"w[{arg[0]}][j]", y=f"w[{arg[1]}][j]")
-            body.append(f"w[{out[0]}][j] = {expr};")
+            expr = _BINARY[op].format(x=f"w{arg[0]}[j]", y=f"w{arg[1]}[j]")
+            body.append(f"{lanes}{o}[j] = {expr};")
         elif op in _UNARY:
-            body.append(f"w[{out[0]}][j] = {_UNARY[op].format(x=f'w[{arg[0]}][j]')};")
+            body.append(f"{lanes}{o}[j] = {_UNARY[op].format(x=f'w{arg[0]}[j]')};")
         else:
             return None
-    loops = "".join(f"      for (j = 0; j < NL; ++j) {line}\n" for line in body)
-    n_w = 1 + max((max(step.instruction_output(k)) for k in range(step.n_instructions())
-                   if step.instruction_id(k) != ca.OP_OUTPUT), default=0)  # fmt: skip
-    fmt = dict(lanes=LANES, name=name, n_in=5, n_w=n_w, n_s=n_s,
-               n_out=max(n_out, 1))  # fmt: skip
+    loops = "".join(f"      {line}\n" for line in body)
+    fmt = dict(lanes=LANES, name=name, n_in=5, work=", ".join(f"w{i}" for i in sorted(used)),
+               n_s=n_s, n_out=max(n_out, 1), n_1=sizes[1], n_2=sizes[2], n_3=sizes[3],
+               n_4=sizes[4])  # fmt: skip
     return _HEAD.format(**fmt) + loops + _TAIL.format(**fmt)
 
 

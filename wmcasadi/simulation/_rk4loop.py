@@ -241,5 +241,5 @@ def _pieces(blk: Any, L: int) -> list[FloatArray]:
     """A block's inputs as the lane kernel's dense arrays: noise, xi and attack rows
     ``(B, L, rows)``, and the anchors ``(B, L, n_theta)`` or, shared, ``(L, n_theta)``."""
     theta = blk.theta[0] if len(blk.theta) == 1 else np.stack(blk.theta)
-    return [np.stack(blk.noise), np.stack(blk.xi), np.ascontiguousarray(blk.attack),
-            np.ascontiguousarray(theta, dtype=np.float64)]  # fmt: skip
+    return [np.ascontiguousarray(a, dtype=np.float64) for a in
+            (blk.noise, blk.xi, blk.attack, theta)]  # fmt: skip

@@ -81,6 +81,7 @@ class _Inputs:
                     exc.run = b  # run_batch names its seed
                     raise
         self._att = np.zeros((len(seeds), 0, 0))
+        self._bufs: dict[tuple[str, int], FloatArray] = {}
         attack = scenario.attack
         self.attack = attack if isinstance(attack, ReplayAttack) else None
         self.start = self.recording = None
@@ -107,11 +108,24 @@ class _Inputs:
                 att[:, a - k0 :, m + 1] = 1.0
                 att[:, a - k0 :, m + 2 :] = self.recording.replayed(a, k0 + L - a)
         return Block(
-            noise=[f(L) for f in self.noise],
-            xi=[f(L) for f in self.xi],
+            noise=self._stacked("noise", self.noise, L),
+            xi=self._stacked("xi", self.xi, L),
             theta=[f(L) for f in self.anchors],
             attack=att,
         )
+
+    def _stacked(self, name: str, samplers: list[Any], L: int) -> FloatArray:
+        """The next ``L`` samples of every run as one ``(B, L, rows)`` array, in memory
+        reused by the next block of the same length (the layout of the compiled calls)."""
+        first = samplers[0](L)
+        key = (name, L)
+        buf = self._bufs.get(key)
+        if buf is None or buf.shape[2] != first.shape[1]:
+            buf = self._bufs[key] = np.empty((len(samplers), L, first.shape[1]))
+        buf[0] = first
+        for b in range(1, len(samplers)):
+            buf[b] = samplers[b](L)
+        return buf
 
 
 @dataclass(frozen=True)
@@ -121,9 +135,9 @@ class Block:
 
     Attributes
     ----------
-    noise : list of ndarray, shape (L, n + p)
+    noise : ndarray, shape (B, L, n + p)
         Per run: omega and nu.
-    xi : list of ndarray, shape (L, m)
+    xi : ndarray, shape (B, L, m)
         Per run: the watermark samples.
     theta : list of ndarray, shape (L, n_theta)
         Per run, or one shared by all runs: the watermark generator's anchors.
@@ -131,8 +145,8 @@ class Block:
         du, replace, replaying and the replayed y of every run.
     """
 
-    noise: list[FloatArray]
-    xi: list[FloatArray]
+    noise: FloatArray
+    xi: FloatArray
     theta: list[FloatArray]
     attack: FloatArray
 
@@ -151,8 +165,8 @@ class Block:
     def sub(self, j: int) -> Block:
         """The block of the single sample ``j``."""
         return Block(
-            noise=[a[j : j + 1] for a in self.noise],
-            xi=[a[j : j + 1] for a in self.xi],
+            noise=self.noise[:, j : j + 1],
+            xi=self.xi[:, j : j + 1],
             theta=[a[j : j + 1] for a in self.theta],
             attack=self.attack[:, j : j + 1],
         )
@@ -162,8 +176,7 @@ class Block:
         :class:`~._loop.Layout`: omega, nu, xi, du, replace, replaying, y_replayed, theta)."""
         B, L = self.attack.shape[:2]
         theta = np.stack([self.theta_of(b) for b in range(B)])
-        return np.concatenate([np.stack(self.noise), np.stack(self.xi), self.attack, theta],
-                              axis=2)  # fmt: skip
+        return np.concatenate([self.noise, self.xi, self.attack, theta], axis=2)
 
 
 class _Ahead:
@@ -181,6 +194,9 @@ class _Ahead:
     def __call__(self, k: int) -> FloatArray:
         """The next ``k`` samples, ``(k, rows)``."""
         have = self._buf.shape[0] - self._pos
+        if have == 0 and k >= AHEAD // 4 and self._rows:  # a long block: no copy to keep
+            self._left -= k
+            return self._take(k)
         if k > have:
             n = min(max(k - have, AHEAD), self._left)
             new = self._take(n) if self._rows else _time_major(self._take(n), n)
