@@ -257,14 +257,15 @@ class _HeldStream:
         start, stop = self._pos, self._pos + k
         if k == 0:
             return self._values[:0]
-        period = np.arange(start, stop) // self._steps
-        missing = int(period[-1]) + 1 - (self._first + self._values.shape[0])
+        p0, p1 = start // self._steps, (stop - 1) // self._steps  # first and last period
+        missing = p1 + 1 - (self._first + self._values.shape[0])
         if missing > 0:
             self._values = np.vstack([self._values, self._draw(missing)])
-        out = self._values[period - self._first]
+        # each period's row repeated over its samples (one pass, no index array)
+        held = np.repeat(self._values[p0 - self._first : p1 + 1 - self._first], self._steps, 0)
+        out = held[start - p0 * self._steps : stop - p0 * self._steps]
         # keep only the period still open at the end of this block
-        keep = int(period[-1]) - self._first
-        self._values, self._first = self._values[keep:], int(period[-1])
+        self._values, self._first = self._values[p1 - self._first :], p1
         self._pos = stop
         return out
 
