@@ -239,6 +239,10 @@ def _fill(
     threshold = scenario.detector.threshold
     previous = st.records(i for i in done if i < runs)
     bar = _Progress(runs, previous, threshold, progress)
+    if getattr(scenario, "integrator", "cvodes") == "rk4":
+        # build (and compile) the fast path's loop once, here: forked workers inherit it,
+        # other workers load the library from the disk cache instead of each compiling it
+        scenario.compiled(size)
     pool, close = resolve_executor(executor, workers)
     try:
         if pool is None:
