@@ -1,0 +1,121 @@
+"""The fast path's lane kernel (simulation/_lanes.py) and the faster input draws.
+
+Oracles: CasADi's virtual machine evaluating the same step Function (``mapaccum``), numpy's
+own ``Generator.uniform``, and the held watermark values written out with ``np.repeat``
+over the whole horizon.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from wmcasadi.signals import _compiled
+from wmcasadi.signals.noise import UniformNoise
+from wmcasadi.signals.watermarks import BernoulliWatermark
+from wmcasadi.simulation._lanes import lane_kernel, lane_source
+
+pytestmark = pytest.mark.skipif(_compiled.find_compiler() is None, reason="no C compiler")
+
+
+def _step(extra_ops: bool = True) -> ca.Function:
+    """A step ``(s, w, xi, att, theta) -> (s_next, out)`` with every operation the emitter
+    prints: arithmetic, libm functions, comparisons, logic and ``if_else``."""
+    s, w = ca.SX.sym("s", 3), ca.SX.sym("w", 2)
+    xi, att, th = ca.SX.sym("xi", 1), ca.SX.sym("att", 2), ca.SX.sym("theta", 1)
+    a = ca.sin(s[0]) * ca.cos(s[1]) + ca.tanh(s[2]) / (2 + s[0] ** 2)
+    b = ca.exp(-(s[1] ** 2)) + ca.log(1 + s[2] ** 2) - ca.atan(s[0]) * ca.tan(0.1 * s[1])
+    c = ca.sqrt(1 + ca.fabs(s[2])) + ca.power(1.5 + ca.sin(s[0]), s[1] / 4) + s[0] ** 3
+    sel = ca.if_else(att[0] > 0.5, att[1], xi[0])  # replay-style selection
+    logic = ca.logic_and(s[0] < s[1], ca.logic_not(s[2] >= 0)) + ca.logic_or(s[0] == 0, s[1] != 1)
+    ds = ca.vertcat(-s[0] + a + w[0], -0.5 * s[1] + b * sel + w[1], -s[2] + 0.1 * c + th[0])
+    out = ca.vertcat(sel, logic, 1.0 / (2 + s[0]), -s[1] + ca.fabs(s[2]) ** 2.5 + 2 * s[0])
+    if not extra_ops:
+        ds, out = ca.vertcat(-s[0] + w[0], -s[1] + sel, -s[2] + th[0]), ca.vertcat(sel)
+    s_next = s + 0.01 * ds
+    return ca.Function("step", [s, w, xi, att, th], [s_next, out])
+
+
+def _inputs(B: int, L: int, rng: np.random.Generator) -> list[np.ndarray]:
+    W = rng.uniform(-1, 1, (B, L, 2))
+    XI = np.sign(rng.uniform(-1, 1, (B, L, 1)))
+    ATT = np.zeros((B, L, 2))
+    ATT[:, L // 2 :, 0] = 1.0
+    ATT[:, :, 1] = rng.uniform(-1, 1, (B, L))
+    TH = rng.uniform(-0.1, 0.1, (B, L, 1))
+    return [W, XI, ATT, TH]
+
+
+@pytest.mark.parametrize("B", [1, 5, 8])  # 5: the last lane group is padded
+def test_lane_kernel_equals_the_vm_bit_for_bit(B):
+    step = _step()
+    kernel, note = lane_kernel(step, "lanes_test_kernel")
+    assert kernel is not None, note
+    L = 60
+    rng = np.random.default_rng(4)
+    S0 = rng.uniform(-0.5, 0.5, (B, 3))
+    inputs = _inputs(B, L, rng)
+    S = S0.copy()
+    after, out = np.empty((B, L, 3)), np.empty((B, L, 4))
+    assert kernel(S, inputs, False, after, out, np.arange(4, dtype=np.intc), 1e3)
+    vm = step.mapaccum("acc", L)
+    for b in range(B):
+        s_next, o = vm(S0[b], *(a[b].T for a in inputs))
+        np.testing.assert_array_equal(after[b], np.array(s_next).T)
+        np.testing.assert_array_equal(out[b], np.array(o).T)
+        np.testing.assert_array_equal(S[b], after[b, -1])
+    # a shared anchor row (th_stride 0) is every run's, and selected rows are those rows
+    shared = inputs[:3] + [np.ascontiguousarray(inputs[3][0])]
+    S2, out2 = S0.copy(), np.empty((B, L, 2))
+    assert kernel(S2, shared, True, None, out2, np.array([3, 0], dtype=np.intc), 1e3)
+    for b in range(B):
+        _, o = vm(S0[b], *(a[b].T for a in inputs[:3]), inputs[3][0].T)
+        np.testing.assert_array_equal(out2[b], np.array(o).T[:, [3, 0]])
+
+
+def test_lane_kernel_flags_a_run_that_leaves_the_bound():
+    step = _step(extra_ops=False)
+    kernel, note = lane_kernel(step, "lanes_test_bound")
+    assert kernel is not None, note
+    B, L = 6, 20
+    inputs = _inputs(B, L, np.random.default_rng(1))
+    S = np.zeros((B, 3))
+    S[4, 0] = 50.0  # beyond the bound 10 from the first step on
+    out = np.empty((B, L, 1))
+    assert not kernel(S, inputs, False, None, out, np.zeros(1, dtype=np.intc), 10.0)
+    S = np.zeros((B, 3))
+    S[2, 1] = np.nan
+    assert not kernel(S, inputs, False, None, out, np.zeros(1, dtype=np.intc), 10.0)
+    assert kernel(np.zeros((B, 3)), inputs, False, None, out, np.zeros(1, dtype=np.intc), 10.0)
+
+
+def test_an_operation_the_emitter_does_not_print_gives_none():
+    s, w = ca.SX.sym("s", 1), ca.SX.sym("w", 1)
+    xi, att, th = ca.SX.sym("xi", 1), ca.SX.sym("att", 1), ca.SX.sym("theta", 0)
+    step = ca.Function("step", [s, w, xi, att, th], [s + ca.erf(s) * w, xi])
+    assert lane_source(step, "k") is None
+    kernel, note = lane_kernel(step)
+    assert kernel is None and "does not print" in note
+
+
+def test_uniform_noise_rows_are_numpys_uniform_bit_for_bit():
+    noise = UniformNoise(w_max=[0.05, 0.1, 0.2, 0.3], v_max=0.07)
+    scale = np.array([0.05, 0.1, 0.2, 0.3, 0.07])
+    for seed in range(5):
+        take = noise.rows_sampler(4, 1, 3000, np.random.default_rng(seed))
+        got = np.concatenate([take(k) for k in (1, 999, 2000)])
+        ref = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(3000, 5)) * scale
+        np.testing.assert_array_equal(got, ref)
+        omega, nu = noise.sample(4, 1, 3000, np.random.default_rng(seed))
+        np.testing.assert_array_equal(np.vstack([omega, nu]).T, ref)
+
+
+def test_bernoulli_rows_in_blocks_are_the_held_draws():
+    wm = BernoulliWatermark(period=0.1)
+    for seed, blocks in ((0, (1, 9, 10, 25, 955)), (1, (1000,)), (2, (3, 0, 7, 990))):
+        take = wm.rows_sampler(2, 1000, 0.01, np.random.default_rng(seed))
+        got = np.concatenate([take(k) for k in blocks])
+        coins = np.random.default_rng(seed).integers(0, 2, size=(100, 2))
+        ref = np.repeat((2.0 * coins - 1.0) / np.sqrt(2), 10, axis=0)
+        np.testing.assert_array_equal(got, ref)
