@@ -84,6 +84,7 @@ _HEAD = """\
 #include <math.h>
 #define NL {lanes}
 typedef double vd __attribute__((vector_size(NL * sizeof(double))));
+typedef long long vl __attribute__((vector_size(NL * sizeof(double))));
 
 static inline vd bc(double c) {{
   vd r;
@@ -103,12 +104,13 @@ int {name}(int B, int L, double *S, const double *W, const double *XI,
            double *OUT, const int *sel, int n_sel, double bound, int *bad)
 {{
   vd {work};
-  vd s[{n_s}], sn[{n_s}], o[{n_out}], bd;
+  vd s[{n_s}], sn[{n_s}], o[{n_out}], hi = bc(bound), lo = bc(-bound);
+  vl ok;
   long run[NL], o1[NL], o2[NL], o3[NL], o4[NL];
   int g, j, k, r, nb;
   for (g = 0; g < B; g += NL) {{
     nb = B - g < NL ? B - g : NL;
-    for (j = 0; j < NL; ++j) {{ run[j] = j < nb ? g + j : g; bd[j] = 0.; }}
+    for (j = 0; j < NL; ++j) {{ run[j] = j < nb ? g + j : g; ok[j] = -1; }}
     for (r = 0; r < {n_s}; ++r) for (j = 0; j < NL; ++j) s[r][j] = S[run[j] * {n_s} + r];
     for (k = 0; k < L; ++k) {{
       for (j = 0; j < NL; ++j) {{
@@ -120,16 +122,17 @@ int {name}(int B, int L, double *S, const double *W, const double *XI,
 """
 
 _TAIL = """\
-      for (r = 0; r < {n_s}; ++r) for (j = 0; j < NL; ++j)
-        bd[j] = (sn[r][j] <= bound && sn[r][j] >= -bound) ? bd[j] : 1.;
-      for (r = 0; r < {n_s}; ++r) s[r] = sn[r];
+      for (r = 0; r < {n_s}; ++r) {{  /* NaN fails both comparisons */
+        ok &= (sn[r] <= hi) & (sn[r] >= lo);
+        s[r] = sn[r];
+      }}
       if (AFTER) for (j = 0; j < nb; ++j) for (r = 0; r < {n_s}; ++r)
         AFTER[(run[j] * L + k) * {n_s} + r] = sn[r][j];
       for (j = 0; j < nb; ++j) for (r = 0; r < n_sel; ++r)
         OUT[(run[j] * L + k) * n_sel + r] = o[sel[r]][j];
     }}
     for (j = 0; j < nb; ++j) {{
-      bad[g + j] = bd[j] != 0.;
+      bad[g + j] = ok[j] == 0;
       for (r = 0; r < {n_s}; ++r) S[(g + j) * {n_s} + r] = s[r][j];
     }}
   }}
