@@ -86,7 +86,9 @@ _HEAD = """\
 typedef double vd __attribute__((vector_size(NL * sizeof(double))));
 typedef long long vl __attribute__((vector_size(NL * sizeof(double))));
 
-static inline vd bc(double c) {{
+/* always inlined: compiled inside each clone, so that no vector crosses a call between
+   an AVX2 clone and baseline code (their ABIs differ) */
+static inline __attribute__((always_inline)) vd bc(double c) {{
   vd r;
   for (int j = 0; j < NL; ++j) r[j] = c;
   return r;
