@@ -4,11 +4,13 @@ The same loop as the CVODES path (:mod:`._loop`, docs/simulation.md: plant, obse
 controller, watermark restarted from its anchors, replay selection by ``if_else``, energy
 accumulator), with the step's ODE integrated by ``rk4_substeps`` classical RK4 steps of
 ``h = dt / rk4_substeps`` instead of CVODES.  One sample step of one run is an SX Function
-``(s, q) -> (s_next, out)``; ``map(B)`` stacks the runs of a batch and ``mapaccum(L)`` chains
-:data:`RK4_CHUNK_STEPS` steps, and that Function is compiled to C by the system compiler
-(``signals/_compiled.py``, cached on disk by content) and called through
-``Function.buffer()`` on numpy memory, so no ``DM`` is built per call.  A shorter stretch is
-padded with zero inputs and its extra steps are dropped, so one compiled length serves.
+``(s, w, xi, att, theta) -> (s_next, out)``.  It is compiled as a lane kernel
+(:mod:`._lanes`: 4 runs per SIMD vector, one ``ctypes`` call advances the whole batch by
+up to :data:`RK4_CHUNK_STEPS` steps on numpy memory); where the emitter cannot print it,
+``mapaccum`` of :data:`RK4_CHUNK_STEPS` steps is compiled by CasADi's code generator
+(``signals/_compiled.py``) and called run by run through ``Function.buffer()``.  Both are
+cached on disk by content.  A shorter stretch is padded with zero inputs on the CasADi
+path and its extra steps dropped, so one compiled length serves.
 
 Each run keeps its own arithmetic (no shared error control), so a run inside a batch is bit
 for bit its single run, and the C code equals CasADi's virtual machine bit for bit (compiled
@@ -35,10 +37,11 @@ from ._loop import Layout, _single_run_functions
 
 __all__ = ["Rk4Loop", "Rk4Settings", "LeanChunk", "RK4_CHUNK_STEPS", "rk4_chunk"]
 
-#: Steps per compiled call (one run) and per Python-level chunk of the fast path (inputs
-#: drawn, statistics folded in); a shorter stretch is padded.  A call's buffers (about 200
-#: bytes per step for the robot) stay in the CPU cache: 16k run-steps per call (B = 16 runs
-#: mapped) was 1.5-4x slower per step than 8k (benchmarks/bench_fastpath.py).
+#: Steps per compiled call and per Python-level chunk of the fast path (inputs drawn,
+#: statistics folded in).  CasADi's code: one run per call, its buffers (about 200 bytes
+#: per step for the robot) stay in the CPU cache (16k run-steps per call, B = 16 runs
+#: mapped, was 1.5-4x slower per step than 8k); the lane kernel reads each run's inputs
+#: as a stream and keeps only its 4 runs' values in registers.
 RK4_CHUNK_STEPS = 1000
 
 
@@ -114,7 +117,7 @@ class Rk4Loop:
     solver : Rk4Settings
         Substeps, step and backend (``"c"`` or ``"vm"``).
     steps : int
-        Steps per compiled call (of one run).
+        Steps per compiled call (of every run of the batch).
     outputs : casadi.Function
         ``(S, Q) -> OUT`` sample-time outputs of the stacked runs (as ``CompiledLoop``).
     """
