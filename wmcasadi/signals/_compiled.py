@@ -11,7 +11,9 @@ floating-point contraction (``-ffp-contract=off``): the VM and the C code do the
 operations in the same order (tests/test_fastpath.py checks bit equality).
 
 Used by the watermark generator's fixed-step integration (:mod:`._generator`) and by the
-simulation (the fast RK4 loop and the CVODES right-hand side).
+simulation (the fast RK4 loop and the CVODES right-hand side).  :func:`compile_library`
+compiles plain C source the same way, cached alike (the fast path's lane kernel, loaded
+with ``ctypes``).
 """
 
 from __future__ import annotations
