@@ -1,20 +1,25 @@
 """The fast path's lane kernel (simulation/_lanes.py) and the faster input draws.
 
 Oracles: CasADi's virtual machine evaluating the same step Function (``mapaccum``), numpy's
-own ``Generator.uniform``, and the held watermark values written out with ``np.repeat``
-over the whole horizon.
+own ``Generator.uniform``, the held watermark values written out with ``np.repeat`` over
+the whole horizon, and ``e^t`` for where an unstable run crosses the blow-up bound.
 """
 
 from __future__ import annotations
+
+from contextlib import nullcontext
 
 import casadi as ca
 import numpy as np
 import pytest
 
+import wmcasadi as wm
 from wmcasadi.signals import _compiled
 from wmcasadi.signals.noise import UniformNoise
 from wmcasadi.signals.watermarks import BernoulliWatermark
+from wmcasadi.simulation import _cache
 from wmcasadi.simulation._lanes import lane_kernel, lane_source
+from wmcasadi.simulation.simulate import summarise_batch
 
 pytestmark = pytest.mark.skipif(_compiled.find_compiler() is None, reason="no C compiler")
 
@@ -119,3 +124,25 @@ def test_bernoulli_rows_in_blocks_are_the_held_draws():
         coins = np.random.default_rng(seed).integers(0, 2, size=(100, 2))
         ref = np.repeat((2.0 * coins - 1.0) / np.sqrt(2), 10, axis=0)
         np.testing.assert_array_equal(got, ref)
+
+
+def test_a_blow_up_on_the_lane_kernel_is_located_as_on_the_vm(monkeypatch):
+    # x' = x + u with K = 0: x(t) = e^t grows past the blow-up bound 1e8 at t = ln(1e8) s
+    plant = wm.plants.linear_plant([[1.0]], [[1.0]], [[1.0]], [[0.1]], name="unstable")
+    gains = wm.Gains(K=[[0.0]], L=[[0.0]], G=[[0.0]])
+    sc = wm.Scenario(plant, gains, t_final=25.0, x0=[1.0], integrator="rk4",
+                     attack=wm.NoAttack(), noise=wm.NoNoise())  # fmt: skip
+    messages = []
+    for backend in ("c", "vm"):
+        if backend == "vm":
+            monkeypatch.setattr(_cache, "_loops", type(_cache._loops)())
+            monkeypatch.setattr(_compiled, "find_compiler", lambda: None)
+        for call in (lambda: wm.simulate(sc, seed=0), lambda: summarise_batch(sc, [0, 1])):
+            with pytest.raises(wm.SimulationError, match="blew up at t = ") as err:
+                with pytest.warns(UserWarning) if backend == "vm" else nullcontext():
+                    call()
+            messages.append(str(err.value).split(" in run")[0])
+    assert len(set(messages)) == 1, messages
+    # RK4's growth per step is the Taylor sum of e^h: first sample above 1e8 near ln(1e8)
+    t = float(messages[0].split("t = ")[1].split(" s")[0])
+    assert abs(t - np.log(1e8)) <= 0.02

@@ -156,7 +156,7 @@ class Rk4Loop:
         Q = ca.SX.sym("Q", lay.n_q * B)
         O = out1.map(B)(ca.reshape(S, lay.n_s, B), ca.reshape(Q, lay.n_q, B))
         self.outputs = ca.Function("rk4_outputs", [S, Q], [ca.vec(O)], ["S", "Q"], ["OUT"])
-        C = self.steps
+        C = 0 if self._kernel is not None else self.steps  # CasADi's calls: reused buffers
         self._after = np.zeros((B, C, lay.n_s))
         self._out = np.zeros((B, C, 1 + lay.n_out))
         self._pads = [np.zeros((C, step.size1_in(i))) for i in range(1, 5)]  # short calls
@@ -170,10 +170,11 @@ class Rk4Loop:
         self._lean_rows = np.array(lean, dtype=np.intc)
 
     def advance_lean(self, S: FloatArray, blk: Any, bound: float) -> LeanChunk | None:
-        """As :meth:`advance`, keeping only what a summary needs, run by run from buffers
-        that stay in the CPU cache: the final states, the energy increments, ``y_sent``
-        and ``xi``.  None if a state is non-finite or beyond ``bound`` (the caller then runs
-        :meth:`advance` to locate it)."""
+        """As :meth:`advance`, keeping only what a summary needs: the final states, the
+        energy increments, ``y_sent`` and ``xi`` (the lane kernel writes only these rows;
+        CasADi's code runs run by run from buffers that stay in the CPU cache).  None if a
+        state is non-finite or beyond ``bound`` (the caller then runs :meth:`advance` to
+        locate it)."""
         L, lay = blk.attack.shape[1], self.layout
         if self._kernel is not None:
             S = np.array(S, dtype=np.float64, order="C")  # advanced in place
