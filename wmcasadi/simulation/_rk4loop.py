@@ -4,11 +4,13 @@ The same loop as the CVODES path (:mod:`._loop`, docs/simulation.md: plant, obse
 controller, watermark restarted from its anchors, replay selection by ``if_else``, energy
 accumulator), with the step's ODE integrated by ``rk4_substeps`` classical RK4 steps of
 ``h = dt / rk4_substeps`` instead of CVODES.  One sample step of one run is an SX Function
-``(s, q) -> (s_next, out)``; ``map(B)`` stacks the runs of a batch and ``mapaccum(L)`` chains
-:data:`RK4_CHUNK_STEPS` steps, and that Function is compiled to C by the system compiler
-(``signals/_compiled.py``, cached on disk by content) and called through
-``Function.buffer()`` on numpy memory, so no ``DM`` is built per call.  A shorter stretch is
-padded with zero inputs and its extra steps are dropped, so one compiled length serves.
+``(s, w, xi, att, theta) -> (s_next, out)``.  It is compiled as a lane kernel
+(:mod:`._lanes`: 4 runs per SIMD vector, one ``ctypes`` call advances the whole batch by
+up to :data:`RK4_CHUNK_STEPS` steps on numpy memory); where the emitter cannot print it,
+``mapaccum`` of :data:`RK4_CHUNK_STEPS` steps is compiled by CasADi's code generator
+(``signals/_compiled.py``) and called run by run through ``Function.buffer()``.  Both are
+cached on disk by content.  A shorter stretch is padded with zero inputs on the CasADi
+path and its extra steps dropped, so one compiled length serves.
 
 Each run keeps its own arithmetic (no shared error control), so a run inside a batch is bit
 for bit its single run, and the C code equals CasADi's virtual machine bit for bit (compiled
@@ -30,14 +32,16 @@ from ..gains import Gains
 from ..model.plant import Plant
 from ..signals._compiled import bind, compile_function
 from ..signals.watermarks import Watermark
+from ._lanes import LaneKernel, lane_kernel
 from ._loop import Layout, _single_run_functions
 
 __all__ = ["Rk4Loop", "Rk4Settings", "LeanChunk", "RK4_CHUNK_STEPS", "rk4_chunk"]
 
-#: Steps per compiled call (one run) and per Python-level chunk of the fast path (inputs
-#: drawn, statistics folded in); a shorter stretch is padded.  A call's buffers (about 200
-#: bytes per step for the robot) stay in the CPU cache: 16k run-steps per call (B = 16 runs
-#: mapped) was 1.5-4x slower per step than 8k (benchmarks/bench_fastpath.py).
+#: Steps per compiled call and per Python-level chunk of the fast path (inputs drawn,
+#: statistics folded in).  CasADi's code: one run per call, its buffers (about 200 bytes
+#: per step for the robot) stay in the CPU cache (16k run-steps per call, B = 16 runs
+#: mapped, was 1.5-4x slower per step than 8k); the lane kernel reads each run's inputs
+#: as a stream and keeps only its 4 runs' values in registers.
 RK4_CHUNK_STEPS = 1000
 
 
@@ -113,7 +117,7 @@ class Rk4Loop:
     solver : Rk4Settings
         Substeps, step and backend (``"c"`` or ``"vm"``).
     steps : int
-        Steps per compiled call (of one run).
+        Steps per compiled call (of every run of the batch).
     outputs : casadi.Function
         ``(S, Q) -> OUT`` sample-time outputs of the stacked runs (as ``CompiledLoop``).
     """
@@ -133,15 +137,18 @@ class Rk4Loop:
         B = self.batch_size
         self.steps = rk4_chunk(n_steps)
         step, out1 = rk4_step_function(plant, gains, watermark, lay, self.dt, int(substeps))
-        compiled = compile_function(step.mapaccum("rk4_run", self.steps))
-        self._run = compiled.function
-        self.solver = Rk4Settings(
-            int(substeps), self.dt / substeps, compiled.backend, compiled.note
-        )
-        if compiled.backend != "c":
+        self._kernel: LaneKernel | None
+        self._kernel, note = lane_kernel(step)
+        backend = "c"
+        if self._kernel is None:  # CasADi's generated code, or its VM
+            compiled = compile_function(step.mapaccum("rk4_run", self.steps))
+            self._run, backend, note = compiled.function, compiled.backend, compiled.note
+            self._buf, self._eval = self._run.buffer()
+        self.solver = Rk4Settings(int(substeps), self.dt / substeps, backend, note)
+        if backend != "c":
             warnings.warn(
                 f"integrator='rk4' runs on CasADi's virtual machine, about 25x slower than "
-                f"compiled C: {compiled.note} (install gcc or set $CC)",
+                f"compiled C: {note} (install gcc or set $CC)",
                 UserWarning,
                 stacklevel=2,
             )
@@ -149,20 +156,34 @@ class Rk4Loop:
         Q = ca.SX.sym("Q", lay.n_q * B)
         O = out1.map(B)(ca.reshape(S, lay.n_s, B), ca.reshape(Q, lay.n_q, B))
         self.outputs = ca.Function("rk4_outputs", [S, Q], [ca.vec(O)], ["S", "Q"], ["OUT"])
-        C = self.steps
+        C = 0 if self._kernel is not None else self.steps  # CasADi's calls: reused buffers
         self._after = np.zeros((B, C, lay.n_s))
         self._out = np.zeros((B, C, 1 + lay.n_out))
         self._pads = [np.zeros((C, step.size1_in(i))) for i in range(1, 5)]  # short calls
         self._lock = threading.Lock()  # one buffer object per loop: one caller at a time
-        self._buf, self._eval = self._run.buffer()
         self._bound_out: tuple[Any, ...] = ()
+        n_out = 1 + lay.n_out
+        self._all_rows = np.arange(n_out, dtype=np.intc)
+        os_ = lay.out_slices()
+        lean = [0, *range(1 + os_["y_sent"].start, 1 + os_["y_sent"].stop),
+                *range(1 + os_["xi"].start, 1 + os_["xi"].stop)]  # fmt: skip
+        self._lean_rows = np.array(lean, dtype=np.intc)
 
     def advance_lean(self, S: FloatArray, blk: Any, bound: float) -> LeanChunk | None:
-        """As :meth:`advance`, keeping only what a summary needs, run by run from buffers
-        that stay in the CPU cache: the final states, the energy increments, ``y_sent``
-        and ``xi``.  None if a state is non-finite or beyond ``bound`` (the caller then runs
-        :meth:`advance` to locate it)."""
+        """As :meth:`advance`, keeping only what a summary needs: the final states, the
+        energy increments, ``y_sent`` and ``xi`` (the lane kernel writes only these rows;
+        CasADi's code runs run by run from buffers that stay in the CPU cache).  None if a
+        state is non-finite or beyond ``bound`` (the caller then runs :meth:`advance` to
+        locate it)."""
         L, lay = blk.attack.shape[1], self.layout
+        if self._kernel is not None:
+            S = np.array(S, dtype=np.float64, order="C")  # advanced in place
+            out = np.empty((self.batch_size, L, self._lean_rows.size))
+            if not self._kernel(S, _pieces(blk, L), len(blk.theta) == 1, None, out,
+                                self._lean_rows, bound):  # fmt: skip
+                return None
+            p = lay.p
+            return LeanChunk(S, out[:, :, 0], out[:, :, 1 : 1 + p], out[:, :, 1 + p :])
         os_ = lay.out_slices()
         ys, xs = os_["y_sent"], os_["xi"]
         B = self.batch_size
@@ -206,8 +227,23 @@ class Rk4Loop:
         the states after each step ``(B, L, n_s)`` and the step outputs ``(B, L, 1 +
         n_out)``, written in place.  The returned arrays are reused by the next call."""
         L = blk.attack.shape[1]
+        if self._kernel is not None:
+            B, n_out = self.batch_size, self._all_rows.size
+            S = np.array(S, dtype=np.float64, order="C")
+            after, out = np.empty((B, L, self.layout.n_s)), np.empty((B, L, n_out))
+            self._kernel(S, _pieces(blk, L), len(blk.theta) == 1, after, out,
+                         self._all_rows, np.inf)  # fmt: skip
+            return after, out
         s = np.ascontiguousarray(S, dtype=np.float64)
         with self._lock:
             for b in range(self.batch_size):
                 self._call(s[b], blk, b, L, self._after[b], self._out[b])
         return self._after[:, :L], self._out[:, :L]
+
+
+def _pieces(blk: Any, L: int) -> list[FloatArray]:
+    """A block's inputs as the lane kernel's dense arrays: noise, xi and attack rows
+    ``(B, L, rows)``, and the anchors ``(B, L, n_theta)`` or, shared, ``(L, n_theta)``."""
+    theta = blk.theta[0] if len(blk.theta) == 1 else np.stack(blk.theta)
+    return [np.ascontiguousarray(a, dtype=np.float64) for a in
+            (blk.noise, blk.xi, blk.attack, theta)]  # fmt: skip
