@@ -28,6 +28,8 @@ integrated by one CVODES instance, so the per-restart overhead is shared.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -47,6 +49,10 @@ __all__ = ["SolverSettings", "CompiledLoop", "quiet_casadi"]
 
 #: Compiled ``mapaccum`` lengths kept per loop (a run uses one chunk length and remainders).
 _MAX_RUN_LENGTHS = 8
+
+#: Evaluation buffers kept per loop: a run alternates between its chunk length and a
+#: remainder per phase; a buffer holds the integrator's work vector (megabytes at B = 64).
+_MAX_BUFFERS = 2
 
 #: Run-steps on the VM before the right-hand side is compiled to C: compiling costs 1-3 s
 #: once (then the disk cache), what about 10 runs of 100 s save (docs/simulation.md).
@@ -192,6 +198,8 @@ class CompiledLoop:
         self.solver = solver
         self.batch_size = int(batch_size)
         self._runs: dict[int, ca.Function] = {}
+        self._buffers: OrderedDict[int, tuple[Any, Any]] = OrderedDict()
+        self._lock = threading.Lock()  # one buffer per length: one caller at a time
         self._substeps: dict[float, ca.Function] = {}
         out1, ode1 = _single_run_functions(plant, gains, watermark, lay, self.dt)
         B = self.batch_size
@@ -246,6 +254,7 @@ class CompiledLoop:
             "loop_step_io", [S, Q], [S_next, OUT], ["S", "Q"], ["S_next", "OUT"]
         )
         self._runs.clear()
+        self._buffers.clear()
 
     def _compile(self) -> None:
         """Switch to CVODES on its right-hand side compiled to C in the disk cache (CasADi's
@@ -272,9 +281,20 @@ class CompiledLoop:
             self._runs[n_steps] = self.step.mapaccum(f"loop_run_{n_steps}", n_steps)
         return self._runs[n_steps]
 
+    def _buffer(self, n_steps: int) -> tuple[Any, Any]:
+        """``Function.buffer()`` of :meth:`run` for ``n_steps``, built once and kept: building
+        one allocates and initialises the integrator's memory (CVODES, its work vector), which
+        cost 0.4 / 3.2 / 39 ms per call at B = 16 / 64 / 128 (2-20 % of the call at B >= 32)."""
+        if n_steps not in self._buffers:
+            if len(self._buffers) >= _MAX_BUFFERS:
+                self._buffers.popitem(last=False)
+            self._buffers[n_steps] = self.run(n_steps).buffer()
+        self._buffers.move_to_end(n_steps)
+        return self._buffers[n_steps]
+
     def advance(self, S: FloatArray, Q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Steps from states ``S`` ``(B, n_s)`` with inputs ``Q`` ``(B, L, n_q)`` in one
-        ``mapaccum`` call through ``Function.buffer()`` (numpy memory, no DM).
+        ``mapaccum`` call through a kept ``Function.buffer()`` (numpy memory, no DM).
 
         Returns the states after each step ``(B, L, n_s)`` and the step outputs
         ``(B, L, 1 + n_out)`` (views of time-major buffers: ``(L, B, rows)`` C-order is the
@@ -286,9 +306,14 @@ class CompiledLoop:
         s = np.ascontiguousarray(S, dtype=np.float64)
         traj = np.empty((L, B, lay.n_s))
         out = np.empty((L, B, 1 + lay.n_out))
-        buf, run = self.run(L).buffer()
-        _compiled.bind(buf, [s, q], [traj, out])
-        run()
+        with self._lock:
+            buf, run = self._buffer(L)
+            _compiled.bind(buf, [s, q], [traj, out])
+            try:
+                run()
+            except RuntimeError:
+                self._buffers.pop(L, None)  # a fresh one after a failure
+                raise
         self._work += B * L
         if self.backend == "vm" and self._work >= JIT_AFTER_RUN_STEPS and not self._tried:
             self._tried = True
