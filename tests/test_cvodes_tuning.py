@@ -18,6 +18,7 @@ from wmcasadi.signals._generator import GENERATOR_STEP
 from wmcasadi.signals.chaotic import ROSSLER_ATTRACTOR_POINT
 from wmcasadi.simulation import _cache, _loop
 from wmcasadi.simulation._run import _Inputs
+from wmcasadi.simulation._stacked import stacked_dae
 from wmcasadi.simulation.simulate import summarise_batch
 
 
@@ -138,3 +139,39 @@ def test_default_cvodes_settings_are_the_measured_choice():
     tight = wm.simulate(dataclasses.replace(sc, rtol=1e-11, atol=1e-13), seed=0)
     res = wm.simulate(sc, seed=0)
     assert np.abs(res.g - tight.g).max() <= 1e-6 * tight.g.max()
+
+
+@pytest.mark.parametrize("watermark", ["chaotic", "bernoulli"])
+def test_stacked_rhs_and_jacobian_equal_casadi_ad_of_the_stacked_expression(watermark):
+    # the compiled loop's functions: one run's function mapped over the runs, and the
+    # block-diagonal Jacobian assembled from one run's; the oracle is CasADi's own AD of the
+    # stacked SX expression that the VM integrates
+    sc, B = _robot(watermark), 5
+    loop = _loop.CompiledLoop(sc.plant, sc.gains, sc.watermark, sc.dt, _loop.solver_settings(
+        sc.rtol, sc.atol, sc.method, None), B)  # fmt: skip
+    X, P, ode = loop._dae["x"], loop._dae["p"], loop._dae["ode"]
+    ref = ca.Function("ref", [X, P], [ode, ca.jacobian(ode, X), ca.jacobian(ode, P)])
+    dae, jac = stacked_dae(loop._ode1, B)
+    rng = np.random.default_rng(3)
+    x, p = rng.normal(size=X.numel()), rng.normal(size=P.numel())
+    f, jx, jp = ref(x, p)
+    np.testing.assert_array_equal(np.asarray(dae(0.2, x, [], p, [])[0]), np.asarray(f))
+    out = jac(t=0.2, x=x, p=p, z=[], u=[])
+    for name, want in (("jac_ode_x", jx), ("jac_ode_p", jp)):
+        assert out[name].sparsity() == want.sparsity(), name
+        np.testing.assert_array_equal(np.asarray(out[name].nonzeros()), want.nonzeros())
+    assert all(out[k].nnz() == 0 for k in jac.name_out() if k not in ("jac_ode_x", "jac_ode_p"))
+
+
+def test_compiled_loop_memory_grows_linearly_with_the_batch(fresh_loops):
+    # with a dense Jacobian (an external Function without one) CVODES' work grew as B^2:
+    # 1.5 million doubles at B = 64; with the exact block-diagonal one it is linear
+    sc = _robot("bernoulli")
+    sizes = {}
+    for B in (8, 64):
+        loop = sc.compiled(B)
+        loop._compile()
+        assert loop.backend == "c", loop.backend_note
+        sizes[B] = loop.integrator.sz_w()
+    assert sizes[64] <= 8 * sizes[8] * 1.1
+    assert sizes[64] < 40_000

@@ -44,6 +44,7 @@ from ..model.plant import Plant
 from ..signals import _compiled
 from ..signals.watermarks import Watermark
 from ._quiet import quiet_casadi
+from ._stacked import stacked_dae
 
 __all__ = ["SolverSettings", "CompiledLoop", "quiet_casadi"]
 
@@ -202,6 +203,7 @@ class CompiledLoop:
         self._lock = threading.Lock()  # one buffer per length: one caller at a time
         self._substeps: dict[float, ca.Function] = {}
         out1, ode1 = _single_run_functions(plant, gains, watermark, lay, self.dt)
+        self._ode1 = ode1  # compiled in a loop over the runs after JIT_AFTER_RUN_STEPS
         B = self.batch_size
         n_po = n + p + 2 * m + 1  # ODE parameters: omega, y_rec, xi_sample, du, replace
 
@@ -258,18 +260,15 @@ class CompiledLoop:
 
     def _compile(self) -> None:
         """Switch to CVODES on its right-hand side compiled to C in the disk cache (CasADi's
-        ``jit`` writes into the working directory): 2.3x less time per step on the robot, the
-        same numbers bit for bit; kept on the VM without a compiler (docs/simulation.md)."""
-        dae, opts = _dae_function(self._dae), self.solver.cvodes_options()
-        # The integrator asks for derivatives when it is built. Newton evaluates the Jacobian:
-        # compile it along. Functional iteration never does: finite differences stand in.
-        if opts.get("nonlinear_solver_iteration") == "functional":
-            compiled = _compiled.compile_function(dae, options={"enable_fd": True})
-        else:
-            compiled = _compiled.compile_function(dae, extra=[dae.jacobian()])
+        ``jit`` writes into the working directory): the run's function in a loop over the
+        runs, with its exact block-diagonal Jacobian (:mod:`._stacked`); the same numbers
+        bit for bit; kept on the VM without a compiler (docs/simulation.md)."""
+        dae, jac = stacked_dae(self._ode1, self.batch_size)
+        compiled = _compiled.compile_function(dae, extra=[jac])
         if compiled.backend != "c":
             self.backend_note = f"virtual machine: {compiled.note}"
             return
+        opts = self.solver.cvodes_options()
         self._use(ca.integrator("loop_step", "cvodes", compiled.function, 0.0, self.dt, opts))
         self.backend, self.backend_note = "c", f"right-hand side compiled: {compiled.note}"
 
@@ -380,13 +379,6 @@ def _single_run_functions(
         ["ode"],
     )
     return out1, ode1
-
-
-def _dae_function(dae: dict[str, ca.SX]) -> ca.Function:
-    """``dae`` as a Function (t, x, z, p, u) -> (ode, alg, quad, zero) for ``integrator``."""
-    none = ca.SX(0, 1)
-    args = [ca.SX.sym("t"), dae["x"], none, dae["p"], none]
-    return ca.Function("loop_dae", args, [dae["ode"], none, none, none], ca.dyn_in(), ca.dyn_out())
 
 
 def as_blocks(stacked: Any, batch_size: int) -> FloatArray:

@@ -1,0 +1,68 @@
+"""The stacked right-hand side of B runs and its Jacobian, as loops over the runs, for C.
+
+CVODES integrates B runs as one state (:mod:`._loop`).  On the virtual machine the stacked
+right-hand side is one SX Function with B copies of a run's expression.  Compiled to C the
+same way, its code grows with B (114 kB at B = 64, 6-40 s of compilation), and as an
+external Function without derivative information CasADi takes its Jacobian as dense: the
+integrator's work vector then grows as (B n_int)^2 (1.5 million doubles at B = 64, 5.6 at
+B = 128), although functional iteration never evaluates it.  Here the C code is the
+single-run function called in a loop (``Function.map``: about 7 kB whatever B), and the
+library also holds ``jac_loop_dae``, the exact Jacobian: block diagonal, one run's
+``d ode / d (x, p)`` per block, evaluated by the same kind of loop.  CasADi reads the
+Jacobian's sparsity from it (work vector 80,000 doubles at B = 64) and BDF's Newton
+iteration evaluates it.  Every run's operations are those of the SX copy on the VM, in the
+same order, so the numbers are the same bit for bit (tests/test_cvodes_tuning.py).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+__all__ = ["stacked_dae"]
+
+_INS = ("t", "x", "z", "p", "u")
+_OUTS = ("ode", "alg", "quad", "zero")
+
+
+def stacked_dae(ode1: ca.Function, batch_size: int) -> tuple[ca.Function, ca.Function]:
+    """``(loop_dae, jac_loop_dae)`` of ``batch_size`` runs of ``ode1`` ``(xe, p) -> ode``.
+
+    ``loop_dae`` is ``(t, x, z, p, u) -> (ode, alg, quad, zero)`` on the stacked vectors
+    (run-major blocks), as ``integrator`` takes it; ``jac_loop_dae`` that of ``loop_dae.jacobian()`` (CasADi's naming, which it
+    looks for in a compiled library), with the block-diagonal ``jac_ode_x`` and
+    ``jac_ode_p`` and empty other blocks.
+    """
+    B = int(batch_size)
+    n_x, n_p = ode1.nnz_in(0), ode1.nnz_in(1)
+    xe, po = ca.SX.sym("xe", n_x), ca.SX.sym("po", n_p)
+    f1 = ode1(xe, po)
+    jx, jp = ca.jacobian(f1, xe), ca.jacobian(f1, po)
+    # the nonzeros of one run's blocks; a block-diagonal matrix with equal blocks stores
+    # them run after run (column-major), so the mapped columns are its nonzeros
+    jac1 = ca.Function("loop_rhs_jac", [xe, po], [jx.nz[:], jp.nz[:]])
+    X, P = ca.MX.sym("x", n_x * B), ca.MX.sym("p", n_p * B)
+    Xr, Pr = ca.reshape(X, n_x, B), ca.reshape(P, n_p, B)
+    ode = ca.vec(ode1.map(B)(Xr, Pr))
+    nzx, nzp = jac1.map(B)(Xr, Pr)
+    blocks = {
+        ("ode", "x"): ca.MX(_diag(jx.sparsity(), B), ca.vec(nzx)),
+        ("ode", "p"): ca.MX(_diag(jp.sparsity(), B), ca.vec(nzp)),
+    }
+    t, none = ca.MX.sym("t"), ca.MX(0, 1)
+    ins = [t, X, none, P, none]
+    dae = ca.Function("loop_dae", ins, [ode, none, none, none], list(_INS), list(_OUTS))
+    outs = [ode, none, none, none]
+    res, names = [], []
+    for o, out in zip(_OUTS, outs, strict=True):
+        for i, arg in zip(_INS, ins, strict=True):
+            res.append(blocks.get((o, i), ca.MX(out.numel(), arg.numel())))
+            names.append(f"jac_{o}_{i}")
+    seeds = [ca.MX.sym(f"out_{o}", out.sparsity()) for o, out in zip(_OUTS, outs, strict=True)]
+    jac_names = list(_INS) + [f"out_{o}" for o in _OUTS]
+    jac = ca.Function("jac_loop_dae", ins + seeds, res, jac_names, names)
+    return dae, jac
+
+
+def _diag(sp: ca.Sparsity, B: int) -> ca.Sparsity:
+    """``B`` copies of ``sp`` on the diagonal."""
+    return ca.diagcat(*[ca.DM(sp, 1.0)] * B).sparsity()
