@@ -28,9 +28,9 @@ def stacked_dae(ode1: ca.Function, batch_size: int) -> tuple[ca.Function, ca.Fun
     """``(loop_dae, jac_loop_dae)`` of ``batch_size`` runs of ``ode1`` ``(xe, p) -> ode``.
 
     ``loop_dae`` is ``(t, x, z, p, u) -> (ode, alg, quad, zero)`` on the stacked vectors
-    (run-major blocks), as ``integrator`` takes it; ``jac_loop_dae`` that of ``loop_dae.jacobian()`` (CasADi's naming, which it
-    looks for in a compiled library), with the block-diagonal ``jac_ode_x`` and
-    ``jac_ode_p`` and empty other blocks.
+    (run-major blocks), as ``integrator`` takes it; ``jac_loop_dae`` has the signature of
+    ``loop_dae.jacobian()`` (CasADi's naming, which it looks for in a compiled library),
+    with the block-diagonal ``jac_ode_x`` and ``jac_ode_p`` and empty other blocks.
     """
     B = int(batch_size)
     n_x, n_p = ode1.nnz_in(0), ode1.nnz_in(1)
