@@ -38,8 +38,9 @@ __all__ = [
     "plan_chunks",
 ]
 
-#: Runs stacked per chunk (benchmarks/bench_montecarlo.py; docs/montecarlo.md).
-DEFAULT_CHUNK_SIZE = 16
+#: Runs stacked per chunk on CVODES: 25-30 % less CPU per run than 16 on the robot, as fast
+#: as 128 (benchmarks/bench_cvodes.py; docs/montecarlo.md).
+DEFAULT_CHUNK_SIZE = 64
 
 #: Runs per chunk on the RK4 fast path: runs do not share a step size there, and a chunk's
 #: fixed costs (task, store transaction) are larger than its runs' below 64.
