@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import wmcasadi as wm
-from wmcasadi.experiments.montecarlo import plan_chunks
+from wmcasadi.experiments.montecarlo import default_chunk_size, plan_chunks
 from wmcasadi.experiments.seeds import CALIBRATION
 from wmcasadi.paper.constants import paper_gains
 
@@ -161,6 +161,17 @@ def test_seeds_are_spawned_and_streams_disjoint():
     evaluation = {wm.run_seed(7, i) for i in range(500)}
     calibration = {wm.run_seed(7, i, CALIBRATION) for i in range(500)}
     assert len(evaluation) == 500 and not evaluation & calibration
+
+
+def test_default_chunks_are_equal_at_most_64_and_not_fewer_than_3():
+    # by hand: ceil(runs / max(ceil(runs / 64), min(runs, 4)))
+    want = {1: 1, 3: 1, 6: 2, 10: 3, 64: 16, 128: 32, 200: 50, 256: 64, 257: 52, 1000: 63}
+    assert {r: default_chunk_size(r) for r in want} == want
+    for runs in range(1, 700):
+        c = default_chunk_size(runs)
+        chunks = plan_chunks(runs, c, ())
+        assert c <= 64 and len(chunks) >= min(runs, 3)  # 5 runs: 3 chunks of 2
+        assert c * len(chunks) - runs < len(chunks)  # padding: under one run per chunk
 
 
 def test_plan_chunks_are_fixed_by_index():

@@ -35,12 +35,17 @@ __all__ = [
     "WorkerCrashError",
     "DEFAULT_CHUNK_SIZE",
     "RK4_CHUNK_SIZE",
+    "default_chunk_size",
     "plan_chunks",
 ]
 
-#: Runs stacked per chunk on CVODES: 25-30 % less CPU per run than 16 on the robot, as fast
-#: as 128 (benchmarks/bench_cvodes.py; docs/montecarlo.md).
+#: Most runs stacked per chunk on CVODES: 25-30 % less CPU per run than 16 on the robot, as
+#: fast as 128 (benchmarks/bench_cvodes.py; docs/montecarlo.md).
 DEFAULT_CHUNK_SIZE = 64
+
+#: Chunks a default batch is split into at least (when there are as many runs; equal chunks
+#: may make it one less), so that both cores work.
+MIN_CHUNKS = 4
 
 #: Runs per chunk on the RK4 fast path: runs do not share a step size there, and a chunk's
 #: fixed costs (task, store transaction) are larger than its runs' below 64.
@@ -49,6 +54,15 @@ RK4_CHUNK_SIZE = 64
 
 class WorkerCrashError(WmcasadiError, RuntimeError):
     """A worker process died; the finished runs are in the store, run again to resume."""
+
+
+def default_chunk_size(runs: int) -> int:
+    """The CVODES chunk size of a batch of ``runs`` runs: ``n = max(ceil(runs / 64),
+    min(runs, MIN_CHUNKS))`` equal chunks of ``ceil(runs / n)`` runs.  A short last chunk
+    is padded to the size (one compiled loop serves), so equal chunks waste at most one run
+    per chunk: 1000 runs are 16 chunks of 63 (8 padded), not 15 of 64 and one of 40 (24)."""
+    n = max(-(-runs // DEFAULT_CHUNK_SIZE), min(runs, MIN_CHUNKS), 1)
+    return max(1, -(-runs // n))
 
 
 def plan_chunks(runs: int, chunk_size: int, done: Iterable[int]) -> list[tuple[int, ...]]:
@@ -119,7 +133,7 @@ def monte_carlo(
     workers : int, optional
         Processes of the default pool or of "dask" (default: all cores).
     chunk_size : int, optional
-        Runs per stacked batch (default :data:`DEFAULT_CHUNK_SIZE`, :data:`RK4_CHUNK_SIZE`
+        Runs per stacked batch (default :func:`default_chunk_size`, :data:`RK4_CHUNK_SIZE`
         with ``integrator="rk4"``, or the store's).
     threshold : float or Threshold, optional
         Threshold of the statistics (a :class:`~wmcasadi.experiments.thresholds.Threshold`
@@ -176,7 +190,7 @@ def monte_carlo(
     windows = windows or DetectionWindows.for_scenario(scenario)
     fp, desc = scenario_fingerprint(scenario, seed=seed, stream=seed_stream, windows=windows)
     rk4 = getattr(scenario, "integrator", "cvodes") == "rk4"
-    default = RK4_CHUNK_SIZE if rk4 else DEFAULT_CHUNK_SIZE
+    default = RK4_CHUNK_SIZE if rk4 else default_chunk_size(runs)
     st = open_store(store, default)
     owned = store is None or isinstance(store, str | os.PathLike)  # a caller's store stays open
     try:
