@@ -44,7 +44,7 @@ from ..model.plant import Plant
 from ..signals import _compiled
 from ..signals.watermarks import Watermark
 from ._quiet import quiet_casadi
-from ._stacked import stacked_dae
+from ._stacked import _single_run_functions, stacked_dae
 
 __all__ = ["SolverSettings", "CompiledLoop", "quiet_casadi"]
 
@@ -214,11 +214,26 @@ class CompiledLoop:
         self._dae = {"x": X, "p": P, "ode": ca.vec(rhs)}
         self.rhs = ca.Function("loop_rhs_stacked", [X, P], [ca.vec(rhs)], ["X", "P"], ["ode"])
 
+        self._out1 = out1
+        self._wire(out1.map(B))
+        #: "vm" until the loop has integrated JIT_AFTER_RUN_STEPS run-steps, then "c" if the
+        #: right-hand side could be compiled (the numbers are the same bit for bit)
+        self.backend = "vm"
+        self.backend_note = f"virtual machine for the first {JIT_AFTER_RUN_STEPS} run-steps"
+        self._work, self._tried = 0, False
+        self._use(ca.integrator("loop_step", "cvodes", self._dae, 0.0, self.dt,
+                                solver.cvodes_options()))  # fmt: skip
+
+    def _wire(self, outputs: ca.Function) -> None:
+        """Build :attr:`step_inputs`, :attr:`outputs` and what :meth:`_use` chains around the
+        integrator from ``outputs`` ``(s, q) -> out``, the B runs' sample-time outputs as
+        ``(rows, B)`` matrices (``out1.map(B)`` on the VM, its C loop once compiled)."""
+        lay, B = self.layout, self.batch_size
         S = ca.MX.sym("S", lay.n_s * B)
         Q = ca.MX.sym("Q", lay.n_q * B)
         Sr = ca.reshape(S, lay.n_s, B)
         Qr = ca.reshape(Q, lay.n_q, B)
-        O = out1.map(B)(Sr, Qr)
+        O = outputs(Sr, Qr)
         qs, os_ = lay.q_slices(), lay.out_slices()
         p_ode = ca.vertcat(
             Qr[qs["omega"], :],
@@ -234,13 +249,6 @@ class CompiledLoop:
         )
         self._symbols = (S, Q, ca.vec(x0), ca.vec(p_ode), O)
         self.outputs = ca.Function("loop_outputs", [S, Q], [ca.vec(O)], ["S", "Q"], ["OUT"])
-        #: "vm" until the loop has integrated JIT_AFTER_RUN_STEPS run-steps, then "c" if the
-        #: right-hand side could be compiled (the numbers are the same bit for bit)
-        self.backend = "vm"
-        self.backend_note = f"virtual machine for the first {JIT_AFTER_RUN_STEPS} run-steps"
-        self._work, self._tried = 0, False
-        self._use(ca.integrator("loop_step", "cvodes", self._dae, 0.0, self.dt,
-                                solver.cvodes_options()))  # fmt: skip
 
     def _use(self, integrator: ca.Function) -> None:
         """Chain ``integrator`` (one sample step of the stacked ODE) into :attr:`step`."""
@@ -261,16 +269,23 @@ class CompiledLoop:
     def _compile(self) -> None:
         """Switch to CVODES on its right-hand side compiled to C in the disk cache (CasADi's
         ``jit`` writes into the working directory): the run's function in a loop over the
-        runs, with its exact block-diagonal Jacobian (:mod:`._stacked`); the same numbers
-        bit for bit; kept on the VM without a compiler (docs/simulation.md)."""
-        dae, jac = stacked_dae(self._ode1, self.batch_size)
-        compiled = _compiled.compile_function(dae, extra=[jac])
-        if compiled.backend != "c":
-            self.backend_note = f"virtual machine: {compiled.note}"
-            return
+        runs, with its exact block-diagonal Jacobian (:mod:`._stacked`), and the sample-time
+        outputs in a loop too (on the VM they were a tenth of the time at B = 64); the same
+        numbers bit for bit; kept on the VM without a compiler (docs/simulation.md)."""
+        lay, B = self.layout, self.batch_size
+        dae, jac = stacked_dae(self._ode1, B)
+        s, q = ca.MX.sym("s", lay.n_s, B), ca.MX.sym("q", lay.n_q, B)
+        outs = ca.Function("loop_outputs_c", [s, q], [self._out1.map(B)(s, q)])
+        rhs_c = _compiled.compile_function(dae, extra=[jac])
+        outs_c = _compiled.compile_function(outs)
+        for compiled in (rhs_c, outs_c):
+            if compiled.backend != "c":
+                self.backend_note = f"virtual machine: {compiled.note}"
+                return
+        self._wire(outs_c.function)
         opts = self.solver.cvodes_options()
-        self._use(ca.integrator("loop_step", "cvodes", compiled.function, 0.0, self.dt, opts))
-        self.backend, self.backend_note = "c", f"right-hand side compiled: {compiled.note}"
+        self._use(ca.integrator("loop_step", "cvodes", rhs_c.function, 0.0, self.dt, opts))
+        self.backend, self.backend_note = "c", f"right-hand side compiled: {rhs_c.note}"
 
     def run(self, n_steps: int) -> ca.Function:
         """``mapaccum`` of the step over ``n_steps`` steps (built once per length)."""
@@ -327,58 +342,6 @@ class CompiledLoop:
                 "loop_substep", "cvodes", self._dae, 0.0, h, self.solver.cvodes_options()
             )
         return self._substeps[h]
-
-
-def _single_run_functions(
-    plant: Plant, gains: Gains, watermark: Watermark, lay: Layout, dt: float
-) -> tuple[ca.Function, ca.Function]:
-    """Sample-time outputs and ODE right-hand side of one run, as SX Functions."""
-    n, m, p = lay.n, lay.m, lay.p
-    K, L, G = ca.DM(gains.K), ca.DM(gains.L), ca.DM(gains.G)
-    B_, C_, D_ = ca.DM(plant.B), ca.DM(plant.C), ca.DM(plant.D)
-    f = plant.f_function
-
-    s = ca.SX.sym("s", lay.n_s)
-    x, xhat = s[:n], s[n : 2 * n]
-    q = ca.SX.sym("q", lay.n_q)
-    qs = lay.q_slices()
-    theta = q[qs["theta"]]
-    xi = ca.reshape(watermark.output(theta, q[qs["xi"]]), m, 1)
-    u = -ca.mtimes(K, xhat) + ca.mtimes(G, xi)
-    rho = q[qs["replace"]]
-    u_plant = (1 - rho) * u + q[qs["du"]]
-    y_sent = ca.mtimes(C_, x) + ca.mtimes(D_, u_plant) + q[qs["nu"]]
-    # if_else selects the recorded sample exactly (no arithmetic on it) while replaying.
-    y_rec = ca.if_else(q[qs["replaying"]] > 0.5, q[qs["y_par"]], y_sent)
-    r = y_rec - ca.mtimes(C_, xhat) - ca.mtimes(D_, u)
-    out1 = ca.Function(
-        "sample_outputs",
-        [s, q],
-        [ca.vertcat(y_sent, y_rec, u, xi, r, u_plant)],
-        ["s", "q"],
-        ["out"],
-    )
-
-    xe = ca.SX.sym("xe", lay.n_int)
-    x, xhat, theta = xe[:n], xe[n : 2 * n], xe[2 * n : lay.n_int - 1]
-    po = ca.SX.sym("po", n + p + 2 * m + 1)
-    omega, y_rec_c = po[:n], po[n : n + p]
-    xi_sample, du, rho = po[n + p : n + p + m], po[n + p + m : n + p + 2 * m], po[-1]
-    xi = ca.reshape(watermark.output(theta, xi_sample), m, 1)
-    u = -ca.mtimes(K, xhat) + ca.mtimes(G, xi)
-    u_plant = (1 - rho) * u + du
-    r = y_rec_c - ca.mtimes(C_, xhat) - ca.mtimes(D_, u)
-    dx = f(x) + ca.mtimes(B_, u_plant) + omega
-    dxhat = f(xhat) + ca.mtimes(B_, u) + ca.mtimes(L, r)
-    dtheta = ca.reshape(watermark.rhs(theta), lay.n_theta, 1)
-    ode1 = ca.Function(
-        "loop_rhs",
-        [xe, po],
-        [ca.vertcat(dx, dxhat, dtheta, ca.sumsqr(r) / dt)],
-        ["xe", "p"],
-        ["ode"],
-    )
-    return out1, ode1
 
 
 def as_blocks(stacked: Any, batch_size: int) -> FloatArray:

@@ -1,4 +1,5 @@
-"""The stacked right-hand side of B runs and its Jacobian, as loops over the runs, for C.
+"""One run's functions of the CVODES loop, and the stacked right-hand side of B runs with its
+Jacobian as loops over the runs, for C.
 
 CVODES integrates B runs as one state (:mod:`._loop`).  On the virtual machine the stacked
 right-hand side is one SX Function with B copies of a run's expression.  Compiled to C the
@@ -16,7 +17,15 @@ same order, so the numbers are the same bit for bit (tests/test_cvodes_tuning.py
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import casadi as ca
+
+if TYPE_CHECKING:  # _loop imports this module
+    from ..gains import Gains
+    from ..model.plant import Plant
+    from ..signals.watermarks import Watermark
+    from ._loop import Layout
 
 __all__ = ["stacked_dae"]
 
@@ -66,3 +75,55 @@ def stacked_dae(ode1: ca.Function, batch_size: int) -> tuple[ca.Function, ca.Fun
 def _diag(sp: ca.Sparsity, B: int) -> ca.Sparsity:
     """``B`` copies of ``sp`` on the diagonal."""
     return ca.diagcat(*[ca.DM(sp, 1.0)] * B).sparsity()
+
+
+def _single_run_functions(
+    plant: Plant, gains: Gains, watermark: Watermark, lay: Layout, dt: float
+) -> tuple[ca.Function, ca.Function]:
+    """Sample-time outputs and ODE right-hand side of one run, as SX Functions."""
+    n, m, p = lay.n, lay.m, lay.p
+    K, L, G = ca.DM(gains.K), ca.DM(gains.L), ca.DM(gains.G)
+    B_, C_, D_ = ca.DM(plant.B), ca.DM(plant.C), ca.DM(plant.D)
+    f = plant.f_function
+
+    s = ca.SX.sym("s", lay.n_s)
+    x, xhat = s[:n], s[n : 2 * n]
+    q = ca.SX.sym("q", lay.n_q)
+    qs = lay.q_slices()
+    theta = q[qs["theta"]]
+    xi = ca.reshape(watermark.output(theta, q[qs["xi"]]), m, 1)
+    u = -ca.mtimes(K, xhat) + ca.mtimes(G, xi)
+    rho = q[qs["replace"]]
+    u_plant = (1 - rho) * u + q[qs["du"]]
+    y_sent = ca.mtimes(C_, x) + ca.mtimes(D_, u_plant) + q[qs["nu"]]
+    # if_else selects the recorded sample exactly (no arithmetic on it) while replaying.
+    y_rec = ca.if_else(q[qs["replaying"]] > 0.5, q[qs["y_par"]], y_sent)
+    r = y_rec - ca.mtimes(C_, xhat) - ca.mtimes(D_, u)
+    out1 = ca.Function(
+        "sample_outputs",
+        [s, q],
+        [ca.vertcat(y_sent, y_rec, u, xi, r, u_plant)],
+        ["s", "q"],
+        ["out"],
+    )
+
+    xe = ca.SX.sym("xe", lay.n_int)
+    x, xhat, theta = xe[:n], xe[n : 2 * n], xe[2 * n : lay.n_int - 1]
+    po = ca.SX.sym("po", n + p + 2 * m + 1)
+    omega, y_rec_c = po[:n], po[n : n + p]
+    xi_sample, du, rho = po[n + p : n + p + m], po[n + p + m : n + p + 2 * m], po[-1]
+    xi = ca.reshape(watermark.output(theta, xi_sample), m, 1)
+    u = -ca.mtimes(K, xhat) + ca.mtimes(G, xi)
+    u_plant = (1 - rho) * u + du
+    r = y_rec_c - ca.mtimes(C_, xhat) - ca.mtimes(D_, u)
+    dx = f(x) + ca.mtimes(B_, u_plant) + omega
+    dxhat = f(xhat) + ca.mtimes(B_, u) + ca.mtimes(L, r)
+    dtheta = ca.reshape(watermark.rhs(theta), lay.n_theta, 1)
+    ode1 = ca.Function(
+        "loop_rhs",
+        [xe, po],
+        [ca.vertcat(dx, dxhat, dtheta, ca.sumsqr(r) / dt)],
+        ["xe", "p"],
+        ["ode"],
+    )
+    return out1, ode1
