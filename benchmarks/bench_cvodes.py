@@ -240,6 +240,9 @@ def protocol_rows(runs: int) -> list[list[str]]:
                  f"{per * total_cpu:.1f}", "-"])  # fmt: skip
     print("  numpy RK4 reference (wall / CPU ms/run): " + ", ".join(
         f"{k} {v[0]:.2f} / {v[1]:.2f}" for k, v in ref.items()))  # fmt: skip
+    # on a shared machine the wall stretches with the other jobs, the CPU time much less
+    print(f"  all runs: {total:.0f} s wall, {total_cpu:.0f} s CPU; on 2 idle cores about "
+          f"{total_cpu / 2:.0f} s (CPU / 2), {total_cpu / 2 / 60:.1f} min")  # fmt: skip
     return rows
 
 

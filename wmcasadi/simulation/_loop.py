@@ -44,6 +44,7 @@ from ..model.plant import Plant
 from ..signals import _compiled
 from ..signals.watermarks import Watermark
 from ._quiet import quiet_casadi
+from ._stacked import Layout as Layout  # where the other modules find it
 from ._stacked import _single_run_functions, stacked_dae
 
 __all__ = ["SolverSettings", "CompiledLoop", "quiet_casadi"]
@@ -110,65 +111,6 @@ class SolverSettings:
     def describe(self) -> str:
         """Human-readable summary for error messages."""
         return f"rtol={self.rtol:g}, atol={self.atol:g}, method={self.method}"
-
-
-@dataclass(frozen=True)
-class Layout:
-    """Sizes and slices of the per-run state, parameter and output vectors."""
-
-    n: int
-    m: int
-    p: int
-    n_theta: int
-
-    @property
-    def n_s(self) -> int:
-        """Per-run state chained across steps (x, xhat)."""
-        return 2 * self.n
-
-    @property
-    def n_int(self) -> int:
-        """Per-run state integrated within a step (x, xhat, theta, e)."""
-        return 2 * self.n + self.n_theta + 1
-
-    @property
-    def n_q(self) -> int:
-        """Per-step parameters (omega, nu, xi_sample, du, replace, replaying, y_replayed,
-        theta_k)."""
-        return self.n + 2 * self.p + 2 * self.m + 2 + self.n_theta
-
-    @property
-    def n_out(self) -> int:
-        """Per-step outputs (y_sent, y_rec, u, xi, r, u_plant)."""
-        return 3 * self.p + 3 * self.m
-
-    def q_slices(self) -> dict[str, slice]:
-        """Slices of the parameter vector q."""
-        n, m, p = self.n, self.m, self.p
-        edges = {
-            "omega": n,
-            "nu": p,
-            "xi": m,
-            "du": m,
-            "replace": 1,
-            "replaying": 1,
-            "y_par": p,
-            "theta": self.n_theta,
-        }
-        return _slices(edges)
-
-    def out_slices(self) -> dict[str, slice]:
-        """Slices of the output vector."""
-        m, p = self.m, self.p
-        return _slices({"y_sent": p, "y_rec": p, "u": m, "xi": m, "r": p, "u_plant": m})
-
-
-def _slices(sizes: dict[str, int]) -> dict[str, slice]:
-    out, i = {}, 0
-    for name, size in sizes.items():
-        out[name] = slice(i, i + size)
-        i += size
-    return out
 
 
 class CompiledLoop:

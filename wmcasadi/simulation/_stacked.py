@@ -1,5 +1,5 @@
-"""One run's functions of the CVODES loop, and the stacked right-hand side of B runs with its
-Jacobian as loops over the runs, for C.
+"""One run's layout and functions of the CVODES loop, and the stacked right-hand side of B
+runs with its Jacobian as loops over the runs, for C.
 
 CVODES integrates B runs as one state (:mod:`._loop`).  On the virtual machine the stacked
 right-hand side is one SX Function with B copies of a run's expression.  Compiled to C the
@@ -17,20 +17,77 @@ same order, so the numbers are the same bit for bit (tests/test_cvodes_tuning.py
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import casadi as ca
 
-if TYPE_CHECKING:  # _loop imports this module
-    from ..gains import Gains
-    from ..model.plant import Plant
-    from ..signals.watermarks import Watermark
-    from ._loop import Layout
+from ..gains import Gains
+from ..model.plant import Plant
+from ..signals.watermarks import Watermark
 
-__all__ = ["stacked_dae"]
+__all__ = ["Layout", "stacked_dae"]
 
 _INS = ("t", "x", "z", "p", "u")
 _OUTS = ("ode", "alg", "quad", "zero")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Sizes and slices of the per-run state, parameter and output vectors."""
+
+    n: int
+    m: int
+    p: int
+    n_theta: int
+
+    @property
+    def n_s(self) -> int:
+        """Per-run state chained across steps (x, xhat)."""
+        return 2 * self.n
+
+    @property
+    def n_int(self) -> int:
+        """Per-run state integrated within a step (x, xhat, theta, e)."""
+        return 2 * self.n + self.n_theta + 1
+
+    @property
+    def n_q(self) -> int:
+        """Per-step parameters (omega, nu, xi_sample, du, replace, replaying, y_replayed,
+        theta_k)."""
+        return self.n + 2 * self.p + 2 * self.m + 2 + self.n_theta
+
+    @property
+    def n_out(self) -> int:
+        """Per-step outputs (y_sent, y_rec, u, xi, r, u_plant)."""
+        return 3 * self.p + 3 * self.m
+
+    def q_slices(self) -> dict[str, slice]:
+        """Slices of the parameter vector q."""
+        n, m, p = self.n, self.m, self.p
+        edges = {
+            "omega": n,
+            "nu": p,
+            "xi": m,
+            "du": m,
+            "replace": 1,
+            "replaying": 1,
+            "y_par": p,
+            "theta": self.n_theta,
+        }
+        return _slices(edges)
+
+    def out_slices(self) -> dict[str, slice]:
+        """Slices of the output vector."""
+        m, p = self.m, self.p
+        return _slices({"y_sent": p, "y_rec": p, "u": m, "xi": m, "r": p, "u_plant": m})
+
+
+def _slices(sizes: dict[str, int]) -> dict[str, slice]:
+    out, i = {}, 0
+    for name, size in sizes.items():
+        out[name] = slice(i, i + size)
+        i += size
+    return out
 
 
 def stacked_dae(ode1: ca.Function, batch_size: int) -> tuple[ca.Function, ca.Function]:
