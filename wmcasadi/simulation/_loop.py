@@ -141,7 +141,7 @@ class CompiledLoop:
         self.solver = solver
         self.batch_size = int(batch_size)
         self._runs: dict[int, ca.Function] = {}
-        self._buffers: OrderedDict[int, tuple[Any, Any]] = OrderedDict()
+        self._buffers: OrderedDict[int, tuple[Any, Any, Any]] = OrderedDict()
         self._lock = threading.Lock()  # one buffer per length: one caller at a time
         self._substeps: dict[float, ca.Function] = {}
         out1, ode1 = _single_run_functions(plant, gains, watermark, lay, self.dt)
@@ -240,13 +240,17 @@ class CompiledLoop:
     def _buffer(self, n_steps: int) -> tuple[Any, Any]:
         """``Function.buffer()`` of :meth:`run` for ``n_steps``, built once and kept: building
         one allocates and initialises the integrator's memory (CVODES, its work vector), which
-        cost 0.4 / 3.2 / 39 ms per call at B = 16 / 64 / 128 (2-20 % of the call at B >= 32)."""
-        if n_steps not in self._buffers:
-            if len(self._buffers) >= _MAX_BUFFERS:
+        cost 0.4 / 3.2 / 39 ms per call at B = 16 / 64 / 128 (2-20 % of the call at B >= 32).
+        Kept with the Function it belongs to: a new :meth:`run` Function gets a new one."""
+        fun = self.run(n_steps)
+        kept = self._buffers.get(n_steps)
+        if kept is None or kept[0] is not fun:
+            if kept is None and len(self._buffers) >= _MAX_BUFFERS:
                 self._buffers.popitem(last=False)
-            self._buffers[n_steps] = self.run(n_steps).buffer()
+            kept = (fun, *fun.buffer())
+            self._buffers[n_steps] = kept
         self._buffers.move_to_end(n_steps)
-        return self._buffers[n_steps]
+        return kept[1], kept[2]
 
     def advance(self, S: FloatArray, Q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Steps from states ``S`` ``(B, n_s)`` with inputs ``Q`` ``(B, L, n_q)`` in one
