@@ -53,11 +53,12 @@ __all__ = ["SolverSettings", "CompiledLoop", "quiet_casadi"]
 _MAX_RUN_LENGTHS = 8
 
 #: Evaluation buffers kept per loop: a run alternates between its chunk length and a
-#: remainder per phase; a buffer holds the integrator's work vector (megabytes at B = 64).
+#: remainder per phase; a buffer holds the integrator's work vector (0.6 MB at B = 64).
 _MAX_BUFFERS = 2
 
-#: Run-steps on the VM before the right-hand side is compiled to C: compiling costs 1-3 s
-#: once (then the disk cache), what about 10 runs of 100 s save (docs/simulation.md).
+#: Run-steps on the VM before the loop is compiled to C: compiling costs 0.3-0.4 s the
+#: first time (then 0.01 s from the disk cache), about what 100,000 run-steps on the VM
+#: cost more than in C (docs/simulation.md).
 JIT_AFTER_RUN_STEPS = 100_000
 
 #: CVODES methods: Adams, functional iteration (non-stiff loops) or BDF with Newton.
@@ -239,8 +240,9 @@ class CompiledLoop:
 
     def _buffer(self, n_steps: int) -> tuple[Any, Any]:
         """``Function.buffer()`` of :meth:`run` for ``n_steps``, built once and kept: building
-        one allocates and initialises the integrator's memory (CVODES, its work vector), which
-        cost 0.4 / 3.2 / 39 ms per call at B = 16 / 64 / 128 (2-20 % of the call at B >= 32).
+        one allocates and initialises the integrator's memory (CVODES, its work vector): with
+        the dense Jacobian work of the earlier compiled right-hand side 0.4 / 3.2 / 39 ms per
+        call at B = 16 / 64 / 128, up to a fifth of a call at B = 64.
         Kept with the Function it belongs to: a new :meth:`run` Function gets a new one."""
         fun = self.run(n_steps)
         kept = self._buffers.get(n_steps)
