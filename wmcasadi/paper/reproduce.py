@@ -67,11 +67,12 @@ class ReproduceConfig:
         Target false-alarm probability of the empirical threshold.
     calibration_runs : int, optional
         Attack-free runs of the empirical threshold (None: the fewest the guarantee needs,
-        ``ceil(1/false_alarm - 1)``). The default 31 fills two chunks of 16 on two workers in
-        the time of one; the guarantee is then ``P(false alarm) <= 1/32``.
+        ``ceil(1/false_alarm - 1)``). The default 31 runs as four chunks of 8 (monte_carlo's
+        default chunks) on two workers; the guarantee is then ``P(false alarm) <= 1/32``.
     chunk_size : int, optional
-        Runs stacked per batch in the table rows' stores (default 16, monte_carlo's: with
-        runs a multiple of 32 both workers of a 2-core machine stay busy to the end).
+        Runs stacked per batch in the table rows' stores (default monte_carlo's
+        ``default_chunk_size``: 16 for 64 runs, so that both workers of a 2-core machine
+        stay busy to the end).
     noise_levels, noise_runs, noise_rows
         Noise bounds, runs per point and alpha = 4 gain sets of the D-against-noise figure
         (Fig. 8).
