@@ -28,6 +28,8 @@ integrated by one CVODES instance, so the per-restart overhead is shared.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -42,14 +44,21 @@ from ..model.plant import Plant
 from ..signals import _compiled
 from ..signals.watermarks import Watermark
 from ._quiet import quiet_casadi
+from ._stacked import Layout as Layout  # where the other modules find it
+from ._stacked import _single_run_functions, stacked_dae
 
 __all__ = ["SolverSettings", "CompiledLoop", "quiet_casadi"]
 
 #: Compiled ``mapaccum`` lengths kept per loop (a run uses one chunk length and remainders).
 _MAX_RUN_LENGTHS = 8
 
-#: Run-steps on the VM before the right-hand side is compiled to C: compiling costs 1-3 s
-#: once (then the disk cache), what about 10 runs of 100 s save (docs/simulation.md).
+#: Evaluation buffers kept per loop: a run alternates between its chunk length and a
+#: remainder per phase; a buffer holds the integrator's work vector (0.6 MB at B = 64).
+_MAX_BUFFERS = 2
+
+#: Run-steps on the VM before the loop is compiled to C: compiling costs 0.3-0.4 s the
+#: first time (then 0.01 s from the disk cache), about what 100,000 run-steps on the VM
+#: cost more than in C (docs/simulation.md).
 JIT_AFTER_RUN_STEPS = 100_000
 
 #: CVODES methods: Adams, functional iteration (non-stiff loops) or BDF with Newton.
@@ -105,65 +114,6 @@ class SolverSettings:
         return f"rtol={self.rtol:g}, atol={self.atol:g}, method={self.method}"
 
 
-@dataclass(frozen=True)
-class Layout:
-    """Sizes and slices of the per-run state, parameter and output vectors."""
-
-    n: int
-    m: int
-    p: int
-    n_theta: int
-
-    @property
-    def n_s(self) -> int:
-        """Per-run state chained across steps (x, xhat)."""
-        return 2 * self.n
-
-    @property
-    def n_int(self) -> int:
-        """Per-run state integrated within a step (x, xhat, theta, e)."""
-        return 2 * self.n + self.n_theta + 1
-
-    @property
-    def n_q(self) -> int:
-        """Per-step parameters (omega, nu, xi_sample, du, replace, replaying, y_replayed,
-        theta_k)."""
-        return self.n + 2 * self.p + 2 * self.m + 2 + self.n_theta
-
-    @property
-    def n_out(self) -> int:
-        """Per-step outputs (y_sent, y_rec, u, xi, r, u_plant)."""
-        return 3 * self.p + 3 * self.m
-
-    def q_slices(self) -> dict[str, slice]:
-        """Slices of the parameter vector q."""
-        n, m, p = self.n, self.m, self.p
-        edges = {
-            "omega": n,
-            "nu": p,
-            "xi": m,
-            "du": m,
-            "replace": 1,
-            "replaying": 1,
-            "y_par": p,
-            "theta": self.n_theta,
-        }
-        return _slices(edges)
-
-    def out_slices(self) -> dict[str, slice]:
-        """Slices of the output vector."""
-        m, p = self.m, self.p
-        return _slices({"y_sent": p, "y_rec": p, "u": m, "xi": m, "r": p, "u_plant": m})
-
-
-def _slices(sizes: dict[str, int]) -> dict[str, slice]:
-    out, i = {}, 0
-    for name, size in sizes.items():
-        out[name] = slice(i, i + size)
-        i += size
-    return out
-
-
 class CompiledLoop:
     """The closed loop of one (plant, gains, watermark, dt, solver, batch size), compiled.
 
@@ -192,8 +142,11 @@ class CompiledLoop:
         self.solver = solver
         self.batch_size = int(batch_size)
         self._runs: dict[int, ca.Function] = {}
+        self._buffers: OrderedDict[int, tuple[Any, Any, Any]] = OrderedDict()
+        self._lock = threading.Lock()  # one buffer per length: one caller at a time
         self._substeps: dict[float, ca.Function] = {}
         out1, ode1 = _single_run_functions(plant, gains, watermark, lay, self.dt)
+        self._ode1 = ode1  # compiled in a loop over the runs after JIT_AFTER_RUN_STEPS
         B = self.batch_size
         n_po = n + p + 2 * m + 1  # ODE parameters: omega, y_rec, xi_sample, du, replace
 
@@ -204,11 +157,26 @@ class CompiledLoop:
         self._dae = {"x": X, "p": P, "ode": ca.vec(rhs)}
         self.rhs = ca.Function("loop_rhs_stacked", [X, P], [ca.vec(rhs)], ["X", "P"], ["ode"])
 
+        self._out1 = out1
+        self._wire(out1.map(B))
+        #: "vm" until the loop has integrated JIT_AFTER_RUN_STEPS run-steps, then "c" if the
+        #: right-hand side could be compiled (the numbers are the same bit for bit)
+        self.backend = "vm"
+        self.backend_note = f"virtual machine for the first {JIT_AFTER_RUN_STEPS} run-steps"
+        self._work, self._tried = 0, False
+        self._use(ca.integrator("loop_step", "cvodes", self._dae, 0.0, self.dt,
+                                solver.cvodes_options()))  # fmt: skip
+
+    def _wire(self, outputs: ca.Function) -> None:
+        """Build :attr:`step_inputs`, :attr:`outputs` and what :meth:`_use` chains around the
+        integrator from ``outputs`` ``(s, q) -> out``, the B runs' sample-time outputs as
+        ``(rows, B)`` matrices (``out1.map(B)`` on the VM, its C loop once compiled)."""
+        lay, B = self.layout, self.batch_size
         S = ca.MX.sym("S", lay.n_s * B)
         Q = ca.MX.sym("Q", lay.n_q * B)
         Sr = ca.reshape(S, lay.n_s, B)
         Qr = ca.reshape(Q, lay.n_q, B)
-        O = out1.map(B)(Sr, Qr)
+        O = outputs(Sr, Qr)
         qs, os_ = lay.q_slices(), lay.out_slices()
         p_ode = ca.vertcat(
             Qr[qs["omega"], :],
@@ -224,13 +192,6 @@ class CompiledLoop:
         )
         self._symbols = (S, Q, ca.vec(x0), ca.vec(p_ode), O)
         self.outputs = ca.Function("loop_outputs", [S, Q], [ca.vec(O)], ["S", "Q"], ["OUT"])
-        #: "vm" until the loop has integrated JIT_AFTER_RUN_STEPS run-steps, then "c" if the
-        #: right-hand side could be compiled (the numbers are the same bit for bit)
-        self.backend = "vm"
-        self.backend_note = f"virtual machine for the first {JIT_AFTER_RUN_STEPS} run-steps"
-        self._work, self._tried = 0, False
-        self._use(ca.integrator("loop_step", "cvodes", self._dae, 0.0, self.dt,
-                                solver.cvodes_options()))  # fmt: skip
 
     def _use(self, integrator: ca.Function) -> None:
         """Chain ``integrator`` (one sample step of the stacked ODE) into :attr:`step`."""
@@ -246,23 +207,28 @@ class CompiledLoop:
             "loop_step_io", [S, Q], [S_next, OUT], ["S", "Q"], ["S_next", "OUT"]
         )
         self._runs.clear()
+        self._buffers.clear()
 
     def _compile(self) -> None:
         """Switch to CVODES on its right-hand side compiled to C in the disk cache (CasADi's
-        ``jit`` writes into the working directory): 2.3x less time per step on the robot, the
-        same numbers bit for bit; kept on the VM without a compiler (docs/simulation.md)."""
-        dae, opts = _dae_function(self._dae), self.solver.cvodes_options()
-        # The integrator asks for derivatives when it is built. Newton evaluates the Jacobian:
-        # compile it along. Functional iteration never does: finite differences stand in.
-        if opts.get("nonlinear_solver_iteration") == "functional":
-            compiled = _compiled.compile_function(dae, options={"enable_fd": True})
-        else:
-            compiled = _compiled.compile_function(dae, extra=[dae.jacobian()])
-        if compiled.backend != "c":
-            self.backend_note = f"virtual machine: {compiled.note}"
-            return
-        self._use(ca.integrator("loop_step", "cvodes", compiled.function, 0.0, self.dt, opts))
-        self.backend, self.backend_note = "c", f"right-hand side compiled: {compiled.note}"
+        ``jit`` writes into the working directory): the run's function in a loop over the
+        runs, with its exact block-diagonal Jacobian (:mod:`._stacked`), and the sample-time
+        outputs in a loop too (on the VM they were a tenth of the time at B = 64); the same
+        numbers bit for bit; kept on the VM without a compiler (docs/simulation.md)."""
+        lay, B = self.layout, self.batch_size
+        dae, jac = stacked_dae(self._ode1, B)
+        s, q = ca.MX.sym("s", lay.n_s, B), ca.MX.sym("q", lay.n_q, B)
+        outs = ca.Function("loop_outputs_c", [s, q], [self._out1.map(B)(s, q)])
+        rhs_c = _compiled.compile_function(dae, extra=[jac])
+        outs_c = _compiled.compile_function(outs)
+        for compiled in (rhs_c, outs_c):
+            if compiled.backend != "c":
+                self.backend_note = f"virtual machine: {compiled.note}"
+                return
+        self._wire(outs_c.function)
+        opts = self.solver.cvodes_options()
+        self._use(ca.integrator("loop_step", "cvodes", rhs_c.function, 0.0, self.dt, opts))
+        self.backend, self.backend_note = "c", f"right-hand side compiled: {rhs_c.note}"
 
     def run(self, n_steps: int) -> ca.Function:
         """``mapaccum`` of the step over ``n_steps`` steps (built once per length)."""
@@ -272,9 +238,25 @@ class CompiledLoop:
             self._runs[n_steps] = self.step.mapaccum(f"loop_run_{n_steps}", n_steps)
         return self._runs[n_steps]
 
+    def _buffer(self, n_steps: int) -> tuple[Any, Any]:
+        """``Function.buffer()`` of :meth:`run` for ``n_steps``, built once and kept: building
+        one allocates and initialises the integrator's memory (CVODES, its work vector): with
+        the dense Jacobian work of the earlier compiled right-hand side 0.4 / 3.2 / 39 ms per
+        call at B = 16 / 64 / 128, up to a fifth of a call at B = 64.
+        Kept with the Function it belongs to: a new :meth:`run` Function gets a new one."""
+        fun = self.run(n_steps)
+        kept = self._buffers.get(n_steps)
+        if kept is None or kept[0] is not fun:
+            if kept is None and len(self._buffers) >= _MAX_BUFFERS:
+                self._buffers.popitem(last=False)
+            kept = (fun, *fun.buffer())
+            self._buffers[n_steps] = kept
+        self._buffers.move_to_end(n_steps)
+        return kept[1], kept[2]
+
     def advance(self, S: FloatArray, Q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Steps from states ``S`` ``(B, n_s)`` with inputs ``Q`` ``(B, L, n_q)`` in one
-        ``mapaccum`` call through ``Function.buffer()`` (numpy memory, no DM).
+        ``mapaccum`` call through a kept ``Function.buffer()`` (numpy memory, no DM).
 
         Returns the states after each step ``(B, L, n_s)`` and the step outputs
         ``(B, L, 1 + n_out)`` (views of time-major buffers: ``(L, B, rows)`` C-order is the
@@ -286,9 +268,14 @@ class CompiledLoop:
         s = np.ascontiguousarray(S, dtype=np.float64)
         traj = np.empty((L, B, lay.n_s))
         out = np.empty((L, B, 1 + lay.n_out))
-        buf, run = self.run(L).buffer()
-        _compiled.bind(buf, [s, q], [traj, out])
-        run()
+        with self._lock:
+            buf, run = self._buffer(L)
+            _compiled.bind(buf, [s, q], [traj, out])
+            try:
+                run()
+            except RuntimeError:
+                self._buffers.pop(L, None)  # a fresh one after a failure
+                raise
         self._work += B * L
         if self.backend == "vm" and self._work >= JIT_AFTER_RUN_STEPS and not self._tried:
             self._tried = True
@@ -303,65 +290,6 @@ class CompiledLoop:
                 "loop_substep", "cvodes", self._dae, 0.0, h, self.solver.cvodes_options()
             )
         return self._substeps[h]
-
-
-def _single_run_functions(
-    plant: Plant, gains: Gains, watermark: Watermark, lay: Layout, dt: float
-) -> tuple[ca.Function, ca.Function]:
-    """Sample-time outputs and ODE right-hand side of one run, as SX Functions."""
-    n, m, p = lay.n, lay.m, lay.p
-    K, L, G = ca.DM(gains.K), ca.DM(gains.L), ca.DM(gains.G)
-    B_, C_, D_ = ca.DM(plant.B), ca.DM(plant.C), ca.DM(plant.D)
-    f = plant.f_function
-
-    s = ca.SX.sym("s", lay.n_s)
-    x, xhat = s[:n], s[n : 2 * n]
-    q = ca.SX.sym("q", lay.n_q)
-    qs = lay.q_slices()
-    theta = q[qs["theta"]]
-    xi = ca.reshape(watermark.output(theta, q[qs["xi"]]), m, 1)
-    u = -ca.mtimes(K, xhat) + ca.mtimes(G, xi)
-    rho = q[qs["replace"]]
-    u_plant = (1 - rho) * u + q[qs["du"]]
-    y_sent = ca.mtimes(C_, x) + ca.mtimes(D_, u_plant) + q[qs["nu"]]
-    # if_else selects the recorded sample exactly (no arithmetic on it) while replaying.
-    y_rec = ca.if_else(q[qs["replaying"]] > 0.5, q[qs["y_par"]], y_sent)
-    r = y_rec - ca.mtimes(C_, xhat) - ca.mtimes(D_, u)
-    out1 = ca.Function(
-        "sample_outputs",
-        [s, q],
-        [ca.vertcat(y_sent, y_rec, u, xi, r, u_plant)],
-        ["s", "q"],
-        ["out"],
-    )
-
-    xe = ca.SX.sym("xe", lay.n_int)
-    x, xhat, theta = xe[:n], xe[n : 2 * n], xe[2 * n : lay.n_int - 1]
-    po = ca.SX.sym("po", n + p + 2 * m + 1)
-    omega, y_rec_c = po[:n], po[n : n + p]
-    xi_sample, du, rho = po[n + p : n + p + m], po[n + p + m : n + p + 2 * m], po[-1]
-    xi = ca.reshape(watermark.output(theta, xi_sample), m, 1)
-    u = -ca.mtimes(K, xhat) + ca.mtimes(G, xi)
-    u_plant = (1 - rho) * u + du
-    r = y_rec_c - ca.mtimes(C_, xhat) - ca.mtimes(D_, u)
-    dx = f(x) + ca.mtimes(B_, u_plant) + omega
-    dxhat = f(xhat) + ca.mtimes(B_, u) + ca.mtimes(L, r)
-    dtheta = ca.reshape(watermark.rhs(theta), lay.n_theta, 1)
-    ode1 = ca.Function(
-        "loop_rhs",
-        [xe, po],
-        [ca.vertcat(dx, dxhat, dtheta, ca.sumsqr(r) / dt)],
-        ["xe", "p"],
-        ["ode"],
-    )
-    return out1, ode1
-
-
-def _dae_function(dae: dict[str, ca.SX]) -> ca.Function:
-    """``dae`` as a Function (t, x, z, p, u) -> (ode, alg, quad, zero) for ``integrator``."""
-    none = ca.SX(0, 1)
-    args = [ca.SX.sym("t"), dae["x"], none, dae["p"], none]
-    return ca.Function("loop_dae", args, [dae["ode"], none, none, none], ca.dyn_in(), ca.dyn_out())
 
 
 def as_blocks(stacked: Any, batch_size: int) -> FloatArray:
