@@ -342,11 +342,16 @@ def _casadi_value(expr: ca.SX, inputs: ca.SX, point: list[float]) -> float:
         (-2.0, -1.0, (INF, INF)),  # the limit +inf for y < 0
         (-1.0, 1.0, (0.0, INF)),
         (0.0, 2.0, (0.0, INF)),
+        (-1.0, 0.0, (1.0, INF)),  # 0^0 = 1 at the top end, +inf below it
+        (-0.5, 0.5, (0.0, INF)),
+        (0.25, 0.75, (0.0, 0.0)),  # exponents in (0, 1): still exactly 0
     ],
 )
 def test_zero_to_the_power_y(ylo, yhi, expected):
     lo, hi = enclose(x**y, XY, [0.0, ylo], [0.0, yhi])
     assert lo <= expected[0] and hi >= expected[1]
+    if expected[0] == expected[1]:  # a single value (0 or 1) is exact; inf as [MAX, inf]
+        assert (lo, hi) == ((MAX, INF) if expected[0] == INF else expected)
     for yv in np.linspace(ylo, yhi, 7):
         v = _casadi_value(x**y, XY, [0.0, yv])
         assert lo <= v <= hi, f"0**{yv} = {v} not in [{lo}, {hi}]"
@@ -395,7 +400,7 @@ def test_integer_powers_of_negative_bases(lower, upper, k):
 @pytest.mark.parametrize(
     "lower, upper, match",
     [
-        ([-2.0, 0.5], [-1.0, 0.5], "non-integer exponent"),
+        ([-2.0, 0.5], [-1.0, 0.5], r"pow with non-integer exponent of \[-2.0, -1.0\] leaves"),
         ([-1.0, 2.5], [1.0, 2.5], "non-integer exponent"),
         ([-8.0, 1 / 3], [-8.0, 1 / 3], "non-integer exponent"),
         ([-2.0, 1.0], [-1.0, 2.0], "non-integer exponent"),  # an exponent interval, not a point
@@ -439,6 +444,55 @@ def test_sqrt_and_log_at_zero(expr, lower, upper, expected):
 def test_sqrt_and_log_just_below_zero_are_refused(expr, lower, upper):
     with pytest.raises(wm.InvalidInputError, match="leaves its real domain"):
         enclose(expr, x, lower, upper)
+
+
+@pytest.mark.parametrize(
+    "expr, name, lower, upper, domain",
+    [
+        (ca.asin(x), "asin", 0.0, 2.0, "[-1.0, 1.0]"),
+        (ca.asin(x), "asin", -1.5, 0.0, "[-1.0, 1.0]"),
+        (ca.acos(x), "acos", 0.5, 1.0 + 2**-52, "[-1.0, 1.0]"),
+        (ca.atanh(x), "atanh", 0.0, 1.5, "[-1.0, 1.0]"),
+        (ca.acosh(x), "acosh", 0.5, 2.0, "[1.0, inf]"),
+    ],
+)
+def test_inverse_functions_outside_their_domain_are_refused(expr, name, lower, upper, domain):
+    with pytest.raises(wm.InvalidInputError) as err:
+        enclose(expr, x, lower, upper)
+    assert f": {name} of [" in str(err.value)
+    assert str(err.value).endswith(f"leaves its real domain {domain}")
+
+
+@pytest.mark.parametrize(
+    "expr, lower, upper, expected",
+    [
+        (ca.cosh(x), 0.0, INF, (1.0, INF)),  # an infinite end stays infinite (no slack)
+        (ca.cosh(x), -INF, INF, (1.0, INF)),
+        (ca.sinh(x), -INF, INF, (-INF, INF)),
+        (ca.sinh(x), 0.0, INF, (0.0, INF)),
+        (ca.asinh(x), -INF, 0.0, (-INF, 0.0)),
+    ],
+)
+def test_monotone_functions_on_unbounded_boxes(expr, lower, upper, expected):
+    lo, hi = enclose(expr, x, lower, upper)
+    assert lo == pytest.approx(expected[0], rel=1e-15) and hi == expected[1]
+
+
+def test_decreasing_acos_swaps_the_ends():
+    lo, hi = enclose(ca.acos(x), x, -0.5, 0.5)  # acos(0.5) = pi/3 < acos(-0.5) = 2 pi/3
+    with mp.workprec(PREC):
+        assert _contains(lo, hi, mp.acos(mpmath.mpf(0.5)))
+        assert _contains(lo, hi, mp.acos(mpmath.mpf(-0.5)))
+        assert lo >= mp.pi / 3 * (1 - 1e-15) and hi <= 2 * mp.pi / 3 * (1 + 1e-15)
+
+
+def test_atan2_on_the_right_half_plane_is_not_the_whole_circle():
+    """Only a box that touches the negative x-axis gets [-pi, pi]; x >= 0 keeps atan2's
+    own bounds, [-pi/2, pi/2] here (the branch cut is not touched)."""
+    lo, hi = enclose(ca.atan2(y, x), XY, [0.0, -1.0], [1.0, 1.0])
+    with mp.workprec(PREC):
+        assert _contains(lo, hi, -mp.pi / 2) and _contains(lo, hi, mp.pi / 2)
+    assert -np.pi / 2 * (1 + 1e-15) <= lo and hi <= np.pi / 2 * (1 + 1e-15)
 
 
 # ------------------------------------------------------- regressions of two found bugs
