@@ -236,6 +236,18 @@ def test_claim_slack_of_an_unproven_nan_is_nan():
     assert np.isnan(claim_slack(1.0, np.nan, False))
 
 
+def test_an_indefinite_P_proves_no_eps2_and_does_not_raise(designs, data):
+    """eq. ctrl2 needs P > 0 (its sup_scalar form is NaN otherwise): eps2 is then NaN, not
+    Proposition 4's number alone, and the claims fail."""
+    d = designs["codesign paper"]
+    P = d.matrices["P"]
+    forged = dataclasses.replace(
+        d, matrices={**d.matrices, "P": P - 2 * np.linalg.eigvalsh(P)[-1] * np.eye(len(P))}
+    )
+    assert np.isnan(proven_numbers(data, forged, DEFAULT_MARGIN)["eps2"])
+    assert not claims_check(data, forged, DEFAULT_MARGIN).passed
+
+
 # ------------------------------------------------------------ sup_scalar itself
 def _sup_brute(N: np.ndarray, W: np.ndarray) -> float:
     """sup {t : N - t W >= 0} by bisection (W >= 0): -inf if no t works."""

@@ -150,12 +150,13 @@ def proven_numbers(data: PolytopeData, design: DesignResult, margin: float) -> d
 
     Each is computed with the other claimed numbers fixed, at acceptance margin
     ``VERIFY_FRACTION * margin``, over the vertices and the sampled exact Jacobians.
-    ``eps2`` is the smaller of what Proposition 4 and eq. ctrl2 prove.
+    ``eps2`` is the smaller of what Proposition 4 and eq. ctrl2 prove (NaN if either is NaN:
+    Python's ``min`` would drop a NaN in the second place and keep the other number).
     """
     As = np.concatenate([np.asarray(data.vertices), np.asarray(data.samples)])
     mu = VERIFY_FRACTION * margin
     out = {k: best_value(c, As, mu, larger=up) for k, (c, up) in _conditions(data, design).items()}
-    out["eps2"] = min(out.pop("eps2 (Prop. 4)"), out.pop("eps2 (ctrl2)"))
+    out["eps2"] = float(np.minimum(out.pop("eps2 (Prop. 4)"), out.pop("eps2 (ctrl2)")))
     return out
 
 
