@@ -118,6 +118,29 @@ def test_observer_certificate_for_bound_defaults(robot_poly):
         observer_certificate_for_bound(robot_poly, L, 0.1, 0.05, solver_options=1.0)
 
 
+def test_contraction_rates_inputs_and_defaults(robot_poly):
+    L = paper_gains("paper-opt").L
+    with pytest.raises(
+        wm.InvalidInputError,
+        match=r"^contraction_rates needs K \(for eps2\), L \(for eps1\) or both$",
+    ):
+        wm.contraction_rates(robot_poly)
+    with pytest.raises(wm.InvalidInputError, match="^margin must be"):
+        wm.contraction_rates(robot_poly, L=L, margin=-1.0)
+    with pytest.raises(wm.InvalidInputError, match="^solver_options must be a mapping"):
+        wm.contraction_rates(robot_poly, L=L, solver_options=1.0)
+    cert = wm.contraction_rates(robot_poly, L=L)
+    (check,) = cert.verification.values()
+    assert check.n_samples == 1000  # the documented defaults: 1000 samples, seed 0
+    same = wm.contraction_rates(robot_poly, L=L, n_samples=1000, seed=0)
+    np.testing.assert_array_equal(
+        check.sample_min_eig, next(iter(same.verification.values())).sample_min_eig
+    )
+    # rtol reaches the bisection: a coarse tolerance stops after fewer solves
+    coarse = wm.contraction_rates(robot_poly, L=L, rtol=0.3)
+    assert coarse.solves < cert.solves and coarse.eps1 <= cert.eps1 * (1 + 1e-9)
+
+
 def test_verification_describe_lines():
     failed = Verification(
         margin=1e-7,
