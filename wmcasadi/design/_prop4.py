@@ -1,6 +1,6 @@
 """Proposition 4 (performance, alpha) pieces of the design algorithms.
 
-* :func:`prop4_dual_lmi`: the printed ``P_s``-form at one vertex, linear in ``(P_s, K P_s, G)``.
+* :func:`prop4_dual_matrix`: the printed ``P_s``-form at one vertex, linear in ``(P_s, K P_s, G)``.
 * :func:`largest_multiple`: the largest ``s <= 1`` with ``G = s G0`` feasible, with K given
   (Algorithm 1) or free through ``Y = K P_s`` (initial design).
 * :func:`ps_for` and :func:`p_form_start`: a certificate for fixed K, G in either form.
@@ -32,34 +32,18 @@ from ._bounds_lmi import controller_bounds_dual, controller_disk_fixed
 from ._common import DesignContext
 from ._limits import Bounds
 
-__all__ = ["Multiple", "largest_multiple", "p_form_start", "prop4_dual_lmi", "ps_for"]
-
-
-def prop4_dual_lmi(
-    A: FloatArray,
-    plant: Any,
-    Ps: Any,
-    KPs: Any,
-    G: Any,
-    alpha: float,
-    eps: float,
-    output: str,
-    mu: Any,
-) -> Any:
-    """Proposition 4 in P_s-form at one vertex, as a cvxpy constraint, given ``K P_s``.
-
-    ``KPs`` is ``K @ Ps`` for a fixed K or the variable ``Y = K P_s`` (initial design); ``G``
-    may be a number, ``scale * G0`` or a variable. Linear in ``(P_s, K P_s, G)``.
-    """
-    p, m = plant.D.shape
-    M = prop4_dual_matrix(A, plant, Ps, KPs, G, alpha, eps, output)
-    return M >> mu * np.eye(A.shape[0] + m + p)
+__all__ = ["Multiple", "largest_multiple", "p_form_start", "prop4_dual_matrix", "ps_for"]
 
 
 def prop4_dual_matrix(
     A: FloatArray, plant: Any, Ps: Any, KPs: Any, G: Any, alpha: float, eps: float, output: str
 ) -> Any:
-    """The matrix ``M(A)`` of :func:`prop4_dual_lmi` (``M >= mu I``), affine in ``A``."""
+    """Proposition 4 in P_s-form at one vertex: the matrix ``M(A)``, required ``>= mu I``
+    (size ``n + m + p``), affine in ``A`` (:func:`~wmcasadi.certify._vertex_lmi.vertex_psd`).
+
+    ``KPs`` is ``K @ Ps`` for a fixed K or the variable ``Y = K P_s`` (initial design); ``G``
+    may be a number, ``scale * G0`` or a variable. Linear in ``(P_s, K P_s, G)``.
+    """
     B, C, D = plant.B, plant.C, plant.D
     p, m = D.shape
     CPs = C @ Ps - D @ KPs if output == "paper" else C @ Ps
