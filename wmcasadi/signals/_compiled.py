@@ -141,16 +141,13 @@ def compile_function(
     """
     cc = find_compiler()
     if cc is None:
-        wanted = os.environ.get("CC") or "gcc"
-        return Compiled(f, "vm", f"no C compiler found ({wanted!r} is not on the PATH)")
+        return Compiled(f, "vm", _no_compiler())
     gen = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
     gen.add(f)
     for g in extra:
         gen.add(g)
     source = gen.dump()
-    key = hashlib.sha256(
-        "\n".join([source, _compiler_id(cc), " ".join(COMPILE_FLAGS)]).encode()
-    ).hexdigest()
+    key = _source_key(source, cc)
     memo = f"{key}|{sorted((options or {}).items())}"
     with _lock:
         hit = _loaded.get(memo)
@@ -170,26 +167,38 @@ def compile_library(name: str, source: str) -> tuple[str | None, str]:
     again as the note, or None and why (no compiler, or the compiler's error)."""
     cc = find_compiler()
     if cc is None:
-        wanted = os.environ.get("CC") or "gcc"
-        return None, f"no C compiler found ({wanted!r} is not on the PATH)"
-    key = hashlib.sha256(
+        return None, _no_compiler()
+    lib, note = _cached_library(name, _source_key(source, cc), source, cc)
+    return (None if lib is None else str(lib)), note
+
+
+def _no_compiler() -> str:
+    wanted = os.environ.get("CC") or "gcc"
+    return f"no C compiler found ({wanted!r} is not on the PATH)"
+
+
+def _source_key(source: str, cc: str) -> str:
+    """SHA-256 of the source, the compiler and its flags: the library's cache key."""
+    return hashlib.sha256(
         "\n".join([source, _compiler_id(cc), " ".join(COMPILE_FLAGS)]).encode()
     ).hexdigest()
+
+
+def _cached_library(name: str, key: str, source: str, cc: str) -> tuple[Path | None, str]:
+    """The library of ``source`` in the disk cache, compiled if it is not there yet: its
+    path and the path as the note, or None and the compiler's error."""
     lib = cache_dir() / f"{name}_{key[:24]}.so"
     if not lib.exists():
         error = _build(lib, source, cc)
         if error:
             return None, error
-    return str(lib), str(lib)
+    return lib, str(lib)
 
 
 def _load(f: ca.Function, key: str, source: str, cc: str, options: dict[str, Any]) -> Compiled:
-    where = cache_dir()
-    lib = where / f"{f.name()}_{key[:24]}.so"
-    if not lib.exists():
-        error = _build(lib, source, cc)
-        if error:
-            return Compiled(f, "vm", error)
+    lib, note = _cached_library(f.name(), key, source, cc)
+    if lib is None:
+        return Compiled(f, "vm", note)
     try:
         return Compiled(ca.external(f.name(), str(lib), options), "c", str(lib))
     except RuntimeError as exc:  # a corrupt or foreign library in the cache
