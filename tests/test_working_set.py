@@ -11,10 +11,10 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 
-import casadi as ca
 import cvxpy as cp
 import numpy as np
 import pytest
+from cert_plants import tank_chain
 
 import wmcasadi as wm
 import wmcasadi.certify._working_set as ws
@@ -23,18 +23,6 @@ from wmcasadi.certify._vertex_lmi import vertex_psd
 from wmcasadi.certify.conditions import rate_condition
 
 NOISE = wm.UniformNoise(0.05, 0.05)
-
-
-def tank_chain(k: int) -> wm.Plant:
-    """k tanks in series (benchmarks/bench_lmi.py): 2^k vertices spanning k directions."""
-    x = ca.SX.sym("x", k)
-    f = [-1.5 * x[0] + 0.5 * ca.tanh(x[0])]
-    f += [-1.5 * x[i] + 0.5 * ca.tanh(x[i]) + x[i - 1] for i in range(1, k)]
-    B = np.zeros((k, 1))
-    B[0, 0] = 1.0
-    C = np.zeros((1, k))
-    C[0, -1] = 0.5
-    return wm.Plant(x, ca.vertcat(*f), B=B, C=C, D=[[1.0]], name=f"tank_chain_{k}")
 
 
 @pytest.fixture(scope="module")
