@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from scipy import stats
+from scipy import special  # the quantile functions scipy.stats calls (0.3 s less to import)
 
 from .._io import jsonable
 from .._validation import FloatArray
@@ -60,16 +60,16 @@ def _level(level: float) -> float:
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     """Exact (Clopper-Pearson) interval of a binomial proportion ``k / n``.
 
-    ``lo = Beta(a/2; k, n-k+1)``, ``hi = Beta(1-a/2; k+1, n-k)`` quantiles, ``a = 1 - level``
-    (0 and 1 at the ends); ``(nan, nan)`` for ``n = 0``.
+    ``lo = Beta(a/2; k, n-k+1)``, ``hi = Beta(1-a/2; k+1, n-k)`` quantiles (``betaincinv``),
+    ``a = 1 - level`` (0 and 1 at the ends); ``(nan, nan)`` for ``n = 0``.
     """
     a = 1.0 - _level(level)
     if n == 0:
         return float("nan"), float("nan")
     if not 0 <= k <= n:
         raise InvalidInputError(f"need 0 <= k <= n; got k={k}, n={n}")
-    lo = 0.0 if k == 0 else float(stats.beta.ppf(a / 2, k, n - k + 1))
-    hi = 1.0 if k == n else float(stats.beta.ppf(1 - a / 2, k + 1, n - k))
+    lo = 0.0 if k == 0 else float(special.betaincinv(k, n - k + 1, a / 2))
+    hi = 1.0 if k == n else float(special.betaincinv(k + 1, n - k, 1 - a / 2))
     return lo, hi
 
 
@@ -78,7 +78,9 @@ def mean_interval(values: Any, level: float = 0.95) -> tuple[float, float]:
     x = np.asarray(values, dtype=np.float64)
     if x.size < 2:
         return float("nan"), float("nan")
-    half = float(stats.t.ppf(0.5 + _level(level) / 2, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+    half = float(
+        special.stdtrit(x.size - 1, 0.5 + _level(level) / 2) * x.std(ddof=1) / np.sqrt(x.size)
+    )
     m = float(x.mean())
     return m - half, m + half
 
@@ -86,8 +88,8 @@ def mean_interval(values: Any, level: float = 0.95) -> tuple[float, float]:
 def poisson_interval(k: int, level: float = 0.95) -> tuple[float, float]:
     """Exact interval of a Poisson mean from ``k`` events (chi-square form)."""
     a = 1.0 - _level(level)
-    lo = 0.0 if k == 0 else float(stats.chi2.ppf(a / 2, 2 * k) / 2)
-    return lo, float(stats.chi2.ppf(1 - a / 2, 2 * k + 2) / 2)
+    lo = 0.0 if k == 0 else float(special.gammaincinv(k, a / 2))
+    return lo, float(special.gammaincinv(k + 1, 1 - a / 2))
 
 
 @dataclass(frozen=True)

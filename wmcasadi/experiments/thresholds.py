@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 
 from .._validation import check_seed, check_type
-from ..certify.thresholds import detector_threshold, theorem1_threshold
 from ..exceptions import InvalidInputError
 from ..model.polytope import JacobianPolytope
 from ..signals.attacks import NoAttack
@@ -177,6 +176,9 @@ def threshold_for(
         return calibrate_threshold(scenario, n, false_alarm=false_alarm, seed=seed,
                                    executor=executor, store=store, workers=workers,
                                    progress=progress)  # fmt: skip
+    # imported on use: a Monte-Carlo command with a given threshold needs no LMI (nor cvxpy)
+    from ..certify.thresholds import detector_threshold, theorem1_threshold
+
     opts = dict(certificate_options or {})
     poly_ = _polytope(scenario, poly)
     if kind == "theory":

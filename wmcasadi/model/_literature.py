@@ -14,7 +14,6 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import brentq
 
 from .._validation import FloatArray, check_positive
 from ..exceptions import InvalidInputError
@@ -202,6 +201,8 @@ def cstr(*, d: float = 0.03) -> PlantSetup:
     two scheduling parameters (4 vertices). ``d = 0.03`` keeps the zero dynamics Hurwitz on
     it: with ``d = 0.1`` they are not at a vertex.
     """
+    from scipy.optimize import brentq  # imported on use: 0.3 s the other plants do not need
+
     p = CSTR_PARAMETERS
     Da, gamma, Bh, beta = p["Da"], p["gamma"], p["B"], p["beta"]
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import minimize
 
 from .._validation import FloatArray
 
@@ -75,6 +74,8 @@ def refine_range(
     Returns the sampled range widened by whatever the local searches reach; every value is
     attained at a state of the box, so the result is still an inner estimate.
     """
+    from scipy.optimize import minimize  # imported on use: 0.3 s a simulation does not need
+
     v = sampled_values(fun, X)
     if np.isnan(v).all():
         return np.nan, np.nan

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import linprog
 
 from .._validation import (
     FloatArray,
@@ -247,6 +246,8 @@ class JacobianPolytope:
         V, a, scale = V[varies], a[varies], scale[varies]
         if a.size == 0:
             return True
+        from scipy.optimize import linprog  # imported on use: 0.3 s a simulation does not need
+
         Vs, as_ = V / scale[:, None], a / scale  # rows of magnitude <= 1 for HiGHS
         res = linprog(
             np.zeros(self.n_vertices),

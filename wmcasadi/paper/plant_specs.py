@@ -22,7 +22,6 @@ from typing import Any
 
 import numpy as np
 
-from ..certify.thresholds import detector_threshold
 from ..exceptions import InvalidInputError
 from ..gains import Gains
 from ..model.plant import Plant
@@ -210,6 +209,9 @@ def certified_threshold(
 ) -> float:
     """The certified threshold of the sampled loop (:func:`wmcasadi.detector_threshold` at
     ``dt`` with the watermark's bounds: the reachable-set certificate, docs/threshold.md)."""
+    # imported on use: a Monte-Carlo command with a given threshold needs no LMI (nor cvxpy)
+    from ..certify.thresholds import detector_threshold
+
     return float(
         detector_threshold(poly, gains, noise, dt=dt, watermark=make_watermark(watermark)).threshold
     )

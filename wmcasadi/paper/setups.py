@@ -8,14 +8,11 @@ infinite). The scenario: replay from 70 s, detector window sigma = 2 s, uniform 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .._io import DESIGN_FORMAT, read_json
-from ..certify.incremental import detection_gain, performance_gain
-from ..certify.rates import contraction_rates
-from ..certify.thresholds import TheoreticalThreshold, theorem1_threshold
 from ..design.result import DesignResult
 from ..detection.residual_energy import ResidualEnergyDetector
 from ..exceptions import CertificateError, DimensionError, FileFormatError, InvalidInputError
@@ -28,6 +25,9 @@ from ..signals.noise import UniformNoise
 from ..signals.watermarks import BernoulliWatermark, GaussianWatermark, NoWatermark, Watermark
 from ..simulation.scenario import Scenario
 from .constants import paper_gains
+
+if TYPE_CHECKING:
+    from ..certify.thresholds import TheoreticalThreshold
 
 __all__ = [
     "ATTACK_START",
@@ -88,6 +88,9 @@ def robot_threshold(
     gains: Gains, noise: UniformNoise, poly: JacobianPolytope | None = None
 ) -> TheoreticalThreshold:
     """Theorem 1 threshold of the robot for ``gains`` (the paper's continuous-time reading)."""
+    # imported on use: a Monte-Carlo command with a given threshold needs no LMI (nor cvxpy)
+    from ..certify.thresholds import theorem1_threshold
+
     return theorem1_threshold(robot_polytope() if poly is None else poly, gains, noise)
 
 
@@ -168,6 +171,9 @@ def replay_windows(attack_start: float, window: float) -> tuple[float, float]:
 
 def analyze_gains(poly: JacobianPolytope, gains: Gains, *, eps: float = 1e-3) -> dict[str, Any]:
     """Certify beta (Prop. 3), alpha under both output readings (Prop. 4) and eps1, eps2."""
+    from ..certify.incremental import detection_gain, performance_gain  # imported on use (cvxpy)
+    from ..certify.rates import contraction_rates
+
     return {
         "gains": gains.to_dict(),
         "beta": detection_gain(poly, gains.K, gains.L, gains.G),
