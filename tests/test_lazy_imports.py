@@ -1,0 +1,49 @@
+"""The public names load on first use, and a Monte-Carlo command imports no LMI machinery."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import wmcasadi as wm
+
+
+def test_every_public_name_resolves_to_what_the_stub_declares():
+    names = wm.__all__
+    assert "monte_carlo" in names and "plants" in names and "plotting" in names
+    for name in names:
+        value = getattr(wm, name)
+        assert value is not None, name
+    assert wm.Scenario.__module__ == "wmcasadi.simulation.scenario"
+    assert wm.plants.single_link_robot().n_states == 4
+    assert wm.plotting.__name__ == "wmcasadi.plotting"
+
+
+def test_an_unknown_name_is_an_attribute_error():
+    try:
+        wm.no_such_name  # noqa: B018
+    except AttributeError as exc:
+        assert "no_such_name" in str(exc)
+    else:
+        raise AssertionError("wm.no_such_name resolved")
+
+
+def test_the_montecarlo_command_imports_no_solver_and_no_optimizer():
+    code = (
+        "import sys, wmcasadi, wmcasadi.cli.montecarlo, wmcasadi.cli.main\n"
+        "heavy = ('cvxpy', 'clarabel', 'scipy.optimize', 'scipy.stats', 'matplotlib')\n"
+        "print(sorted(m for m in sys.modules if m in heavy))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_using_a_certificate_imports_cvxpy_on_demand():
+    code = (
+        "import sys, wmcasadi as wm\n"
+        "assert 'cvxpy' not in sys.modules\n"
+        "wm.detection_gain\n"
+        "print('cvxpy' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True", out.stdout + out.stderr
