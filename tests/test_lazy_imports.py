@@ -28,14 +28,21 @@ def test_an_unknown_name_is_an_attribute_error():
         raise AssertionError("wm.no_such_name resolved")
 
 
-def test_the_montecarlo_command_imports_no_solver_and_no_optimizer():
+def test_the_montecarlo_command_imports_no_solver_and_no_optimizer(tmp_path):
+    """Neither on import nor while it runs (the paper's gains at a given threshold)."""
     code = (
-        "import sys, wmcasadi, wmcasadi.cli.montecarlo, wmcasadi.cli.main\n"
+        "import sys\n"
+        "from wmcasadi.cli.main import main\n"
+        "main(['montecarlo', '--integrator', 'rk4', '--runs', '4', '--threshold', '0.05',\n"
+        "      '--t-final', '4', '--attack-start', '3', '--window', '0.5', '--no-progress',\n"
+        "      '--executor', 'serial'])\n"
         "heavy = ('cvxpy', 'clarabel', 'scipy.optimize', 'scipy.stats', 'matplotlib')\n"
         "print(sorted(m for m in sys.modules if m in heavy))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]", out.stdout
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=tmp_path
+    )
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout + out.stderr
 
 
 def test_using_a_certificate_imports_cvxpy_on_demand():

@@ -44,11 +44,14 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(self.prog, message)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Parser with one subcommand per module in :data:`COMMAND_MODULES`."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Parser with one subcommand per module in :data:`COMMAND_MODULES` (each command is
+    named as its module), or only ``command``'s when it names one: a Monte-Carlo command
+    then does not import the design commands' LMI machinery (cvxpy, 0.4 s)."""
     parser = _Parser(prog="wmcasadi", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    for mod in COMMAND_MODULES:
+    chosen = [mod for mod in COMMAND_MODULES if mod.rsplit(".", 1)[1] == command]
+    for mod in chosen or COMMAND_MODULES:
         importlib.import_module(mod).add_parser(sub)
     return parser
 
@@ -65,7 +68,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # named before parsing: a Ctrl-C while the parser loads the commands names the command too
     prog = f"wmcasadi {argv[0]}" if argv and argv[0].isidentifier() else "wmcasadi"
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser(argv[0] if argv else None).parse_args(argv)
         prog = f"wmcasadi {args.command}"
         with warnings.catch_warnings():  # restores Python's warning display afterwards
             warnings.showwarning = _one_line_warning(prog)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,8 @@ from ..exceptions import InvalidInputError
 from ..experiments.montecarlo import monte_carlo
 from ..experiments.result import MonteCarloResult
 from ..experiments.thresholds import THRESHOLD_KINDS, Threshold, threshold_for
+from ..model.polytope import JacobianPolytope
+from ..paper.constants import paper_gains
 from ..paper.plant_specs import plant_scenario, plant_spec, resolve_plant
 from ..paper.setups import (
     ATTACK_START,
@@ -163,7 +166,9 @@ def _scenario_options(p: Any) -> None:
     p.add_argument("--atol", type=positive, default=1e-8)
 
 
-def _resolve_threshold(args: argparse.Namespace, scenario: Scenario, poly: Any) -> Threshold:
+def _resolve_threshold(
+    args: argparse.Namespace, scenario: Scenario, polytope: Callable[[], JacobianPolytope]
+) -> Threshold:
     if not isinstance(args.threshold, str):
         return Threshold("custom", float(args.threshold), {"source": "--threshold"})
     store = None
@@ -172,7 +177,7 @@ def _resolve_threshold(args: argparse.Namespace, scenario: Scenario, poly: Any) 
     th = threshold_for(
         args.threshold,
         scenario,
-        poly=poly,
+        poly=None if args.threshold == "empirical" else polytope(),
         runs=args.calibration_runs,
         false_alarm=args.false_alarm,
         seed=args.seed,
@@ -194,12 +199,17 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         writable_dir("--out", args.out)  # before the work, so that it is never lost
     choice = None if args.plant in (None, "robot") else resolve_plant(args.plant)
-    poly = robot_polytope() if choice is None else choice.polytope
-    if choice is not None and args.gains in ("paper-initial", "paper-opt"):
+    paper = args.gains in ("paper-initial", "paper-opt")
+    if choice is not None and paper:
         raise InvalidInputError(
             f"--gains {args.gains}: the paper's gains are for the robot; give --gains FILE"
         )
-    gains = gains_for(args.gains, poly)
+
+    def polytope() -> JacobianPolytope:
+        # the robot's only when needed: the paper's gains at a given threshold need none (0.7 s)
+        return robot_polytope() if choice is None else choice.polytope
+
+    gains = paper_gains(args.gains) if paper else gains_for(args.gains, polytope())
     build: Any = robot_scenario
     if choice is not None:
 
@@ -221,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
         atol=args.atol,
     )
     scenario = dataclasses.replace(scenario, integrator=args.integrator)
-    th = _resolve_threshold(args, scenario, poly)
+    th = _resolve_threshold(args, scenario, polytope)
     res = monte_carlo(
         scenario,
         args.runs,
