@@ -105,3 +105,56 @@ def test_record_dict_round_trip(toy_records):
     back = RunRecord.from_dict(r.to_dict())
     assert back.to_dict() == r.to_dict()
     np.testing.assert_array_equal(back.attack_values, r.attack_values)
+
+
+def _summary(t, g, T, seed):
+    from wmcasadi.simulation.summary import RunSummary
+
+    return RunSummary(t=t, g=g, threshold=0.5, first_alarm=None, detection_delay=None,
+                      false_alarm=False, attack_start=T, left_box=False, box_exit_time=None,
+                      watermark_power=1.0, g_peak=float(np.nanmax(g)), seed=seed,
+                      settings={})  # fmt: skip
+
+
+def _by_hand(t, g, T, windows):
+    """Record values of one run written out with Python loops (the oracle)."""
+
+    def records(ts, vs):
+        out_t, out_v, best = [], [], None
+        for ti, vi in zip(ts, vs, strict=True):
+            if best is None or vi > best:
+                out_t.append(ti)
+                out_v.append(vi)
+                best = vi
+        return out_t, out_v
+
+    healthy = [k for k in range(t.size) if t[k] < T - 1e-9]
+    attack = [k for k in range(t.size) if not t[k] < T - 1e-9]
+    (b0, b1), (a0, a1) = windows.before, windows.after
+    before = max(g[k] for k in range(t.size) if b0 - 1e-9 <= t[k] <= b1 + 1e-9)
+    after = max(g[k] for k in range(t.size) if a0 - 1e-9 <= t[k] <= a1 + 1e-9)
+    return records(t[healthy], g[healthy]), records(t[attack], g[attack]), before, after
+
+
+def test_records_of_a_batch_are_each_runs_by_hand(rng):
+    from wmcasadi.experiments.records import DetectionWindows, records_from_results
+
+    t = np.arange(301) * 0.1  # 30 s, attack at 24 s
+    windows = DetectionWindows(before=(2.0, 23.0), after=(24.0, 30.0))
+    gs = [np.abs(np.cumsum(rng.normal(0, 1, t.size))) for _ in range(7)]
+    gs[3][:] = 0.0  # a flat run: one record per part, D undefined
+    batch = [_summary(t, g, 24.0, seed) for seed, g in enumerate(gs)]
+    # the last two on another attack start: the batch falls back to run by run
+    mixed = batch[:5] + [_summary(t, g, 20.0, 9) for g in gs[5:]]
+    for results in (batch, mixed):
+        recs = records_from_results(results, [10 + b for b in range(7)], windows)
+        for b, (r, rec) in enumerate(zip(results, recs, strict=True)):
+            (ht, hv), (at, av), before, after = _by_hand(t, r.g, r.attack_start, windows)
+            assert rec.index == 10 + b and rec.seed == r.seed
+            assert rec.attack_start == r.attack_start
+            assert rec.healthy_times.tolist() == ht and rec.healthy_values.tolist() == hv
+            assert rec.attack_times.tolist() == at and rec.attack_values.tolist() == av
+            assert rec.max_g_before == before and rec.max_g_after == after
+            assert rec.D == (after / before if before > 0 else None)
+    with pytest.raises(Exception, match="2 results but 1 indices"):
+        records_from_results(batch[:2], [0], windows)

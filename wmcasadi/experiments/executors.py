@@ -26,7 +26,7 @@ from ..exceptions import InvalidInputError
 from ..simulation.result import SimulationResult
 from ..simulation.scenario import Scenario
 from ..simulation.simulate import simulate_batch, summarise_batch
-from .records import DetectionWindows, RunRecord, record_from_result
+from .records import DetectionWindows, RunRecord, records_from_results
 
 __all__ = [
     "ChunkTask",
@@ -104,9 +104,7 @@ def run_chunk(task: ChunkTask) -> ChunkOutput:
         # without kept traces, g and the statistics suffice for the records (same numbers)
         simulate = simulate_batch if task.keep else summarise_batch
         results: Sequence[Any] = simulate(scenario, list(task.seeds), batch_size=task.batch_size)
-    records = tuple(
-        record_from_result(r, i, task.windows) for i, r in zip(task.indices, results, strict=True)
-    )
+    records = records_from_results(results, task.indices, task.windows)
     keep = set(task.keep)
     traces = {i: r for i, r in zip(task.indices, results, strict=True) if i in keep}
     return ChunkOutput(records=records, traces=traces)

@@ -10,6 +10,7 @@ false alarm, the detection and the delay at ``c`` are exact (docs/montecarlo.md)
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,9 +20,15 @@ from .._validation import FloatArray, as_vector
 from ..exceptions import FileFormatError, InvalidInputError
 from ..simulation.result import SimulationResult
 from ..simulation.scenario import Scenario
-from ..simulation.summary import RunSummary
+from ..simulation.summary import RunSummary, window_max
 
-__all__ = ["DetectionWindows", "RunRecord", "record_from_result", "running_max_records"]
+__all__ = [
+    "DetectionWindows",
+    "RunRecord",
+    "record_from_result",
+    "records_from_results",
+    "running_max_records",
+]
 
 _TOL = 1e-9  # time comparisons on the sample grid
 
@@ -83,11 +90,20 @@ class DetectionWindows:
 def running_max_records(t: FloatArray, g: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Times and values where the running maximum of ``g`` increases (the first sample
     included).  The first ``k`` with ``g[k] > c`` is always such a record."""
-    if g.size == 0:
-        return np.zeros(0), np.zeros(0)
-    prev = np.maximum.accumulate(g)
-    new = np.r_[True, g[1:] > prev[:-1]]
-    return np.array(t[new], dtype=np.float64), np.array(g[new], dtype=np.float64)
+    return _running_max_rows(t, g[None])[0]
+
+
+def _running_max_rows(t: FloatArray, G: FloatArray) -> list[tuple[FloatArray, FloatArray]]:
+    """:func:`running_max_records` of each row of ``G`` ``(B, N)``, over all rows at once."""
+    if G.shape[1] == 0:
+        return [(np.zeros(0), np.zeros(0)) for _ in range(G.shape[0])]
+    prev = np.maximum.accumulate(G, axis=1)
+    new = np.ones(G.shape, dtype=bool)
+    np.greater(G[:, 1:], prev[:, :-1], out=new[:, 1:])
+    return [
+        (np.array(t[row], dtype=np.float64), np.array(g[row], dtype=np.float64))
+        for g, row in zip(G, new, strict=True)
+    ]
 
 
 def _first_above(times: FloatArray, values: FloatArray, c: float | None) -> float | None:
@@ -221,18 +237,61 @@ def record_from_result(
     result: SimulationResult | RunSummary, index: int, windows: DetectionWindows
 ) -> RunRecord:
     """The :class:`RunRecord` of a simulated run (a full result or its summary)."""
-    t, g = result.t, result.g
-    T = result.attack_start
+    return records_from_results([result], [index], windows)[0]
+
+
+def records_from_results(
+    results: Sequence[SimulationResult | RunSummary],
+    indices: Sequence[int],
+    windows: DetectionWindows,
+) -> tuple[RunRecord, ...]:
+    """:func:`record_from_result` of every run, the running maxima and window maxima over
+    all runs at once when they share the sample grid and attack start (a chunk's runs do)."""
+    if len(results) != len(indices):
+        raise InvalidInputError(f"{len(results)} results but {len(indices)} indices")
+    if not results:
+        return ()
+    t, T = results[0].t, results[0].attack_start
+    if any(r.attack_start != T or not _same_grid(r.t, t) for r in results[1:]):
+        return tuple(rec for r, i in zip(results, indices, strict=True)
+                     for rec in records_from_results([r], [i], windows))  # fmt: skip
+    G = np.stack([r.g for r in results])
     healthy = t < T - _TOL if T is not None else np.ones(t.shape, dtype=bool)
-    ht, hv = running_max_records(t[healthy], g[healthy])
-    at, av = running_max_records(t[~healthy], g[~healthy])
-    before = result.max_g(*windows.before)
-    after = None if windows.after is None else result.max_g(*windows.after)
+    healthy_rows = _running_max_rows(t[healthy], G[:, healthy])
+    attack_rows = _running_max_rows(t[~healthy], G[:, ~healthy])
+    before = window_max(t, G, *windows.before)
+    after = None if windows.after is None else window_max(t, G, *windows.after)
+    return tuple(
+        _record(
+            r,
+            int(i),
+            float(before[b]),
+            None if after is None else float(after[b]),
+            healthy_rows[b],
+            attack_rows[b],
+        )  # fmt: skip
+        for b, (r, i) in enumerate(zip(results, indices, strict=True))
+    )
+
+
+def _same_grid(a: FloatArray, b: FloatArray) -> bool:
+    return a is b or (a.shape == b.shape and bool(np.array_equal(a, b)))
+
+
+def _record(
+    result: SimulationResult | RunSummary,
+    index: int,
+    before: float,
+    after: float | None,
+    healthy: tuple[FloatArray, FloatArray],
+    attack: tuple[FloatArray, FloatArray],
+) -> RunRecord:
+    T = result.attack_start
     D = None
     if after is not None and before > 0 and np.isfinite(before):
         D = _finite_or_none(after / before)
     return RunRecord(
-        index=int(index),
+        index=index,
         seed=int(result.seed if result.seed is not None else -1),
         threshold=result.threshold,
         first_alarm=result.first_alarm,
@@ -245,9 +304,9 @@ def record_from_result(
         box_exit_time=result.box_exit_time,
         watermark_power=float(result.watermark_power),
         attack_start=T,
-        healthy_end=float(T if T is not None else t[-1]),
-        healthy_times=ht,
-        healthy_values=hv,
-        attack_times=at,
-        attack_values=av,
+        healthy_end=float(T if T is not None else result.t[-1]),
+        healthy_times=healthy[0],
+        healthy_values=healthy[1],
+        attack_times=attack[0],
+        attack_values=attack[1],
     )

@@ -14,6 +14,7 @@ from .._io import jsonable, output_path
 from .._validation import FloatArray
 from ..exceptions import InvalidInputError
 from ._result_file import ARRAYS, KIND, read_result_file
+from .summary import window_max
 
 __all__ = ["SimulationResult"]
 
@@ -115,8 +116,7 @@ class SimulationResult:
     # ------------------------------------------------------------ indices
     def max_g(self, t_start: float, t_end: float) -> float:
         """max of g over ``t_start <= t <= t_end`` (NaN if the range holds no sample)."""
-        sel = (self.t >= t_start - 1e-9) & (self.t <= t_end + 1e-9)
-        return float(self.g[sel].max()) if sel.any() else float("nan")
+        return float(window_max(self.t, self.g, t_start, t_end))
 
     def detection_index(
         self,

@@ -16,7 +16,16 @@ import numpy as np
 
 from .._validation import FloatArray
 
-__all__ = ["RunSummary"]
+__all__ = ["RunSummary", "window_max"]
+
+
+def window_max(t: FloatArray, g: FloatArray, t_start: float, t_end: float) -> Any:
+    """max of ``g`` (``(..., N + 1)``, runs on the leading axes) over the samples
+    ``t_start <= t <= t_end`` (NaN where the range holds no sample)."""
+    sel = (t >= t_start - 1e-9) & (t <= t_end + 1e-9)
+    if not sel.any():
+        return np.full(g.shape[:-1], np.nan)
+    return g[..., sel].max(axis=-1)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -54,8 +63,7 @@ class RunSummary:
 
     def max_g(self, t_start: float, t_end: float) -> float:
         """max of g over ``t_start <= t <= t_end`` (NaN if the range holds no sample)."""
-        sel = (self.t >= t_start - 1e-9) & (self.t <= t_end + 1e-9)
-        return float(self.g[sel].max()) if sel.any() else float("nan")
+        return float(window_max(self.t, self.g, t_start, t_end))
 
     @property
     def alarms(self) -> Any:
