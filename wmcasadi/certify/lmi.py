@@ -14,6 +14,7 @@ from ._working_set import solve_on_working_sets, vertex_condition
 from .verification import SolveInfo
 
 __all__ = [
+    "BASE_OPTIONS",
     "FALLBACK_OPTIONS",
     "MARGIN_TRIES",
     "check_solver",
@@ -40,6 +41,15 @@ FALLBACK_OPTIONS: dict[str, tuple[dict[str, Any], ...]] = {
         {"tol_gap_abs": 1e-5, "tol_gap_rel": 1e-5, "tol_feas": 1e-7},
     ),
 }
+
+
+#: Settings every solve starts from, per solver (``solver_options`` override them).
+#: Clarabel runs single-threaded: its sparse LDL (faer) works in a rayon thread pool that a
+#: forked process inherits without its threads, so a solve in a Monte-Carlo or reproduce
+#: worker, forked after the parent had solved a large LMI, waited forever (docs/lmi_scale.md);
+#: on these problem sizes one thread was also as fast (a 40-state Lyapunov LMI: 1.13 s
+#: against 1.29 s on two threads).
+BASE_OPTIONS: dict[str, dict[str, Any]] = {"CLARABEL": {"max_threads": 1}}
 
 
 def solve(
@@ -86,7 +96,7 @@ def _solve_once(problem: cp.Problem, solver: str, opts: dict[str, Any]) -> Solve
             warnings.filterwarnings("ignore", message="Solution may be inaccurate")
             # a batched vertex LMI (certify._vertex_lmi) is canonicalised by the SCIPY backend
             warnings.filterwarnings("ignore", message=".*don't support CPP backend")
-            problem.solve(solver=solver, **opts)
+            problem.solve(solver=solver, **{**BASE_OPTIONS.get(solver.upper(), {}), **opts})
         status = str(problem.status)
     except cp.error.SolverError as exc:
         status, message = "solver_error", str(exc)
