@@ -289,3 +289,15 @@ def test_condition_defaults_and_a_two_input_dual_form():
         np.testing.assert_array_equal(got_M, want)
     with pytest.raises(ValueError, match="^output must be 'paper' or 'physical'; got 'other'$"):
         performance_system(A, B, C, D, K, G, output="other")
+
+
+def test_detector_threshold_takes_a_held_watermark_when_only_its_peak_is_given(scalar_poly):
+    # watermark_rate defaults to 0 (xi constant inside a step); a rate widens the bound
+    gains = wm.Gains(K=[[0.5]], L=[[0.5]], G=[[1.0]])
+    noise = wm.UniformNoise(0.05, 0.05)
+    kw = dict(dt=0.01, watermark_peak=1.0, method="peak")
+    default = wm.detector_threshold(scalar_poly, gains, noise, **kw).threshold
+    held = wm.detector_threshold(scalar_poly, gains, noise, watermark_rate=0.0, **kw).threshold
+    moving = wm.detector_threshold(scalar_poly, gains, noise, watermark_rate=1.0, **kw).threshold
+    assert default == held
+    assert moving > held
