@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -10,13 +11,30 @@ import wmcasadi as wm
 
 def test_every_public_name_resolves_to_what_the_stub_declares():
     names = wm.__all__
-    assert "monte_carlo" in names and "plants" in names and "plotting" in names
+    assert "monte_carlo" in names and "plants" in names and "certify" in names
+    assert "plotting" not in names  # a star import does not load matplotlib
     for name in names:
         value = getattr(wm, name)
         assert value is not None, name
     assert wm.Scenario.__module__ == "wmcasadi.simulation.scenario"
     assert wm.plants.single_link_robot().n_states == 4
     assert wm.plotting.__name__ == "wmcasadi.plotting"
+
+
+def test_the_subpackages_are_attributes_as_before():
+    # the eager __init__ imported them as a side effect; code reached them as wm.<package>
+    for name in ("certify", "design", "detection", "exceptions", "experiments", "gains",
+                 "model", "signals", "simulation"):  # fmt: skip
+        assert getattr(wm, name).__name__ == f"wmcasadi.{name}"
+    assert wm.exceptions.WmcasadiError is wm.WmcasadiError
+
+
+def test_eager_import_loads_every_name():
+    # lazy_loader's switch for debugging: EAGER_IMPORT=1 imports every listed name at once
+    code = "import sys, wmcasadi; print('cvxpy' in sys.modules, wmcasadi.plants.__name__)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env={**os.environ, "EAGER_IMPORT": "1"})  # fmt: skip
+    assert out.stdout.split() == ["True", "wmcasadi.model.plants"], out.stdout + out.stderr
 
 
 def test_an_unknown_name_is_an_attribute_error():

@@ -1,6 +1,15 @@
 """Public names of :mod:`wmcasadi` (read by type checkers and by lazy_loader.attach_stub)."""
 
+from . import certify as certify
+from . import design as design
+from . import detection as detection
+from . import exceptions as exceptions
+from . import experiments as experiments
+from . import gains as gains
+from . import model as model
 from . import plotting as plotting
+from . import signals as signals
+from . import simulation as simulation
 from .certify._ldi import ReachOptions as ReachOptions
 from .certify.certificates import GainCertificate as GainCertificate
 from .certify.certificates import RateCertificate as RateCertificate

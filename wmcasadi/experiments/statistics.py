@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from scipy import special  # the quantile functions scipy.stats calls (0.3 s less to import)
+from scipy import special  # beta, t, chi2 quantiles as scipy.stats gives them, 0.3 s less to import
 
 from .._io import jsonable
 from .._validation import FloatArray
