@@ -300,8 +300,8 @@ CERTIFY = [
     Case(
         "upper-unknown-solver",
         lambda e: wm.upper_incremental_gain(e.tiny_poly, solver="NOPE", raise_on_failure=True),
-        CERT,
-        ("not solved", "NOPE is not installed", "not a proof of infeasibility"),
+        E,
+        ("solver 'NOPE' is not an installed cvxpy solver", "installed: CLARABEL"),
     ),
     Case(
         "upper-seed-bool",

@@ -301,3 +301,37 @@ def test_detector_threshold_takes_a_held_watermark_when_only_its_peak_is_given(s
     moving = wm.detector_threshold(scalar_poly, gains, noise, watermark_rate=1.0, **kw).threshold
     assert default == held
     assert moving > held
+
+
+# ------------------------------------------------------------------ session-5 sampled run
+def test_observer_certificate_records_its_rate_range_and_options(scalar_poly):
+    # A - L C = -1 - 0.5 = -1.5: no Lemma 3 rate above -2 * (-1.5) = 3 (docs of the function)
+    cert, xt = wm.observer_certificate_for_bound(scalar_poly, [[0.5]], 0.1, 0.05, n_rates=4)
+    assert cert.eps1_upper == pytest.approx(3.0, rel=1e-12)
+    assert 0 < cert.eps1 < 3.0 and xt > 0
+    assert cert.options == {"margin": 1e-6, "n_rates": 4, "w_bar": 0.1, "v_bar": 0.05}
+    with pytest.raises(wm.CertificateError, match=r"A_x - L C is not Hurwitz .*bound -2"):
+        wm.observer_certificate_for_bound(scalar_poly, [[-2.0]], 0.1, 0.05)
+
+
+def test_observer_error_bound_refusals_name_the_argument():
+    L, R = [[0.5]], [[2.0]]
+    with pytest.raises(wm.InvalidInputError, match="w_bar must be finite and >= 0"):
+        wm.observer_error_bound(L, R, 1.0, -0.1, 0.05)
+    with pytest.raises(wm.InvalidInputError, match="R must be symmetric"):  # 40 % apart
+        wm.observer_error_bound([[0.5], [0.1]], [[1.0, 0.5], [0.3, 1.0]], 1.0, 0.1, 0.05)
+
+
+def test_threshold_messages_and_the_solver_reaching_theorem1(scalar_poly):
+    gains = wm.Gains(K=[[0.5]], L=[[0.5]], G=[[1.0]])
+    noise = wm.UniformNoise(0.05, 0.05)
+    needs_dt = (
+        r"^method='peak' bounds the sampled loop and needs dt \(its sample period\); give dt, "
+        r"or method='theorem1' for the paper's continuous-time bound$"
+    )
+    with pytest.raises(wm.InvalidInputError, match=needs_dt):
+        wm.detector_threshold(scalar_poly, gains, noise, method="peak")
+    with pytest.raises(wm.InvalidInputError, match="'NOSUCH' is not an installed"):  # reaches Thm 1
+        wm.detector_threshold(scalar_poly, gains, noise, method="theorem1", solver="NOSUCH")
+    with pytest.raises(wm.InvalidInputError, match=r"^C must be finite"):
+        wm.theoretical_threshold([[np.nan]], [[0.5]], [[2.0]], 1.0, 0.1, 0.05)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 from collections.abc import Callable, Mapping
@@ -117,6 +118,11 @@ def _solve_once(problem: cp.Problem, solver: str, opts: dict[str, Any]) -> Solve
     )
 
 
+@functools.cache
+def _installed_solvers() -> tuple[str, ...]:
+    return tuple(cp.installed_solvers())
+
+
 def failure_reason(info: SolveInfo) -> str:
     """What a non-optimal status means, with the next step for the user."""
     if info.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
@@ -152,9 +158,15 @@ def with_margin_retries(margin: float, attempt: Callable[[float], tuple[T, bool]
 
 
 def check_solver(solver: Any, solver_options: Any) -> None:
-    """Refuse a solver name that is not a string, or options that are not a mapping."""
+    """Refuse a solver name that is not a string or not an installed cvxpy solver, or
+    options that are not a mapping."""
     if not isinstance(solver, str):
         raise InvalidInputError(f"solver must be a cvxpy solver name (str); got {solver!r}")
+    if solver.upper() not in _installed_solvers():
+        raise InvalidInputError(
+            f"solver {solver!r} is not an installed cvxpy solver; installed: "
+            f"{', '.join(_installed_solvers())}"
+        )
     if solver_options is not None and not isinstance(solver_options, Mapping):
         raise InvalidInputError(
             f"solver_options must be a mapping of option names to values or None; got "
