@@ -335,3 +335,11 @@ def test_threshold_messages_and_the_solver_reaching_theorem1(scalar_poly):
         wm.detector_threshold(scalar_poly, gains, noise, method="theorem1", solver="NOSUCH")
     with pytest.raises(wm.InvalidInputError, match=r"^C must be finite"):
         wm.theoretical_threshold([[np.nan]], [[0.5]], [[2.0]], 1.0, 0.1, 0.05)
+
+
+def test_a_loop_that_is_not_hurwitz_records_its_negative_rate_bound(scalar_poly):
+    # A - B K = -1 + 2 = 1: no controller rate; the record keeps the bound -2 * 1 = -2
+    c = wm.contraction_rates(scalar_poly, K=[[-2.0]], L=[[0.5]])
+    assert not c.success and np.isnan(c.eps2) and c.eps2_upper == -2.0
+    assert c.eps1_upper == pytest.approx(3.0, rel=1e-12) and c.eps1 > 2.9
+    assert "controller: the closed loop is not Hurwitz at vertex 0 (max Re eig 1)" in c.message
