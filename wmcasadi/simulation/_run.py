@@ -199,7 +199,7 @@ class _Ahead:
             return self._take(k)
         if k > have:
             n = min(max(k - have, AHEAD), self._left)
-            new = self._take(n) if self._rows else _time_major(self._take(n), n)
+            new = self._take(n) if self._rows else _time_major(self._take(n))
             self._left -= n
             rest = self._buf[self._pos :]
             self._buf = new if rest.shape[0] == 0 else np.concatenate([rest, new])
@@ -209,17 +209,10 @@ class _Ahead:
         return out
 
 
-def _time_major(parts: Any, n: int) -> FloatArray:
-    """``(rows, n)`` blocks (one array, or a tuple such as a noise sampler's ``(omega,
-    nu)``) as one ``(n, rows)`` array, in one copy."""
-    if not isinstance(parts, tuple):
-        return np.ascontiguousarray(np.asarray(parts, dtype=np.float64).T)
-    out = np.empty((n, sum(p.shape[0] for p in parts)))
-    i = 0
-    for p in parts:
-        out[:, i : i + p.shape[0]] = p.T
-        i += p.shape[0]
-    return out
+def _time_major(block: Any) -> FloatArray:
+    """A ``(rows, n)`` block (the anchors; noise and watermark come time-major through
+    their ``rows_sampler``) as one ``(n, rows)`` array, in one copy."""
+    return np.ascontiguousarray(np.asarray(block, dtype=np.float64).T)
 
 
 def _slicer(values: FloatArray) -> Any:
