@@ -343,3 +343,5 @@ def test_a_loop_that_is_not_hurwitz_records_its_negative_rate_bound(scalar_poly)
     assert not c.success and np.isnan(c.eps2) and c.eps2_upper == -2.0
     assert c.eps1_upper == pytest.approx(3.0, rel=1e-12) and c.eps1 > 2.9
     assert "controller: the closed loop is not Hurwitz at vertex 0 (max Re eig 1)" in c.message
+    # a bisection of optimal and infeasible solves only says its rate, no solver trouble
+    assert c.message.startswith(f"observer: certified rate {c.eps1:.6g}; controller:")
