@@ -343,5 +343,7 @@ def test_a_loop_that_is_not_hurwitz_records_its_negative_rate_bound(scalar_poly)
     assert not c.success and np.isnan(c.eps2) and c.eps2_upper == -2.0
     assert c.eps1_upper == pytest.approx(3.0, rel=1e-12) and c.eps1 > 2.9
     assert "controller: the closed loop is not Hurwitz at vertex 0 (max Re eig 1)" in c.message
+    assert c.options == {"margin": 1e-6, "rtol": 1e-3, "solver": "CLARABEL", "seed": 0,
+                         "n_samples": 1000}  # fmt: skip
     # a bisection of optimal and infeasible solves only says its rate, no solver trouble
     assert c.message.startswith(f"observer: certified rate {c.eps1:.6g}; controller:")
