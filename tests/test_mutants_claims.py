@@ -353,3 +353,27 @@ def test_gain_bounds_use_the_spectral_norm_on_a_two_input_plant():
     assert slack["L_max - ||L||_2"] == pytest.approx(2.5 * (1 + BOUND_RTOL) - 2.0, rel=1e-12)
     tight = limits_checks(data, K, L, G, Bounds.checked(K_max=3.9), DEFAULT_MARGIN)
     assert not tight["gain bounds"].passed
+
+
+@pytest.mark.parametrize("kind", ["codesign paper", "initial paper"])
+def test_reverify_records_name_each_condition_and_its_constants(designs, robot_poly, kind):
+    # each record says which condition it checked and holds the matrices it needs positive
+    d = designs[kind]
+    checks = d.reverify(robot_poly)
+    X = "P" if "P" in d.matrices else "P_s"
+    Pm, Q, R = d.matrices[X], d.matrices["Q"], d.matrices["R"]
+    names = {k: v.condition_names for k, v in checks.items() if k != "claims"}
+    assert names == {
+        "detection": ("Proposition 3",),
+        "performance": ("Proposition 4",),
+        "observer": ("Lemma 3 (obsv2)",),
+        "controller": ("Lemma 3 (ctrl2)",),
+    }
+    P_min = float(np.linalg.eigvalsh(Pm)[0])
+    assert checks["performance"].constant_min_eig == pytest.approx({X: P_min}, rel=1e-9)
+    assert checks["controller"].constant_min_eig == pytest.approx({X: P_min}, rel=1e-9)
+    Q_min = float(np.linalg.eigvalsh(-Q)[0])
+    assert checks["detection"].constant_min_eig == pytest.approx({"-Q": Q_min}, rel=1e-9)
+    assert checks["observer"].constant_min_eig == pytest.approx(
+        {"R": float(np.linalg.eigvalsh(R)[0])}, rel=1e-9
+    )
