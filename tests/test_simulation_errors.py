@@ -230,3 +230,31 @@ def test_tiny_dt_is_refused_and_the_hint_names_the_largest_part(robot, monkeypat
     few = dataclasses.replace(sc, trace_points=1001)  # traces fit; the recording does not
     with pytest.raises(wm.InvalidInputError, match=r"recording 447 GiB.*shorten the replay"):
         wm.simulate(few)
+
+
+def test_rk4_blowup_names_the_first_sample_above_the_bound_and_the_run():
+    # x' = x^2 from 1 on the fast path (box [-2, 2] for its step bound): the loop's RK4 at
+    # h = dt, written out here, first exceeds BLOWUP_BOUND = 1e8 at sample 101 (t = 1.01 s)
+    x = ca.SX.sym("x", 1)
+    plant = wm.Plant(x, x**2, [[1.0]], [[1.0]], [[0.0]])
+    sc = wm.Scenario(plant, _zero_gains(1), t_final=3.0, x0=[1.0], noise=wm.NoNoise(),
+                     integrator="rk4", box=([-2.0], [2.0]))  # fmt: skip
+
+    def rk4(v: float, h: float = 0.01) -> float:
+        k1 = v * v
+        k2 = (v + h / 2 * k1) ** 2
+        k3 = (v + h / 2 * k2) ** 2
+        k4 = (v + h * k3) ** 2
+        return v + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    v, k = 1.0, 0
+    while abs(v) <= 1e8:
+        v, k = rk4(v), k + 1
+    with pytest.raises(wm.SimulationError) as info:
+        wm.simulate_batch(sc, [3, 4])
+    pattern = r"x1 \(x\[0\]\) blew up at t = (\S+) s \(value (\S+)\) in run 0 of"
+    m = re.search(pattern, str(info.value))
+    assert m, str(info.value)
+    assert float(m.group(1)) == pytest.approx(k * 0.01, abs=1e-9) and k == 101
+    assert float(m.group(2)) == pytest.approx(v, rel=1e-2)  # printed with 3 digits
+    assert info.value.run == 0
