@@ -260,3 +260,20 @@ def test_the_input_offset_acts_from_the_start_sample_on():
     np.testing.assert_allclose(res.x, np.array(ref).T, rtol=0, atol=1e-10)
     assert np.abs(res.x[:, S + 1]).max() > 1e-3
     np.testing.assert_array_equal(res.xhat, 0.0)  # the observer never sees it (L = 0)
+
+
+def test_the_start_sample_survives_later_blocks_of_a_large_batch():
+    """The recording's last sample (sent at the start) is stored once: with 64 stacked runs
+    CVODES advances 64 samples a call, so the attack has two blocks and the second must not
+    overwrite it (lag = t_final - start replays it at t_final)."""
+    dt, start, t_final = 0.01, 1.0, 2.0
+    N1 = round(t_final / dt) + 1
+    marker = 1.0 + np.arange(N1) / 1000.0
+    sc = _rest_scenario(
+        marker, dt=dt, t_final=t_final, attack=wm.ReplayAttack(start, lag=t_final - start)
+    )
+    runs = wm.simulate_batch(sc, list(range(64)), batch_size=64)
+    S, N = round(start / dt), N1 - 1
+    for res in (runs[0], runs[-1]):
+        assert res.y_received[0, N] == res.y_sent[0, S] == marker[S]
+        np.testing.assert_array_equal(res.y_received[0, S:], marker[: N1 - S])
