@@ -277,3 +277,13 @@ def test_the_start_sample_survives_later_blocks_of_a_large_batch():
     for res in (runs[0], runs[-1]):
         assert res.y_received[0, N] == res.y_sent[0, S] == marker[S]
         np.testing.assert_array_equal(res.y_received[0, S:], marker[: N1 - S])
+
+
+@pytest.mark.parametrize("replace_input", [False, True])
+def test_the_plant_input_under_attack_is_the_offset_added_or_in_place(replace_input):
+    res = wm.simulate(_attacked_linear(-0.4, replace_input=replace_input), seed=2)
+    S = round(1.6 / 0.02)
+    np.testing.assert_array_equal(res.u_plant[:, :S], res.u[:, :S])  # healthy: u itself
+    expected = -0.4 + (0.0 if replace_input else res.u[:, S:])
+    np.testing.assert_allclose(res.u_plant[:, S:], expected, rtol=0, atol=1e-12)
+    assert np.abs(res.u[:, S:]).max() > 1e-2  # so the two readings differ
