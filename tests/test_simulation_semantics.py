@@ -19,6 +19,8 @@ import pytest
 import scipy.linalg
 
 import wmcasadi as wm
+from wmcasadi.paper.constants import paper_gains
+from wmcasadi.paper.setups import make_watermark
 
 A2 = np.array([[0.0, 1.0], [-2.0, -0.4]])
 B2, C2, D2 = np.array([[0.0], [1.0]]), np.array([[1.0, 0.3]]), np.array([[0.5]])
@@ -287,3 +289,19 @@ def test_the_plant_input_under_attack_is_the_offset_added_or_in_place(replace_in
     expected = -0.4 + (0.0 if replace_input else res.u[:, S:])
     np.testing.assert_allclose(res.u_plant[:, S:], expected, rtol=0, atol=1e-12)
     assert np.abs(res.u[:, S:]).max() > 1e-2  # so the two readings differ
+
+
+def test_anchors_drawn_ahead_are_the_same_across_block_boundaries():
+    """Three stacked runs advance 4096 // 3 = 1365 samples a call, so the anchors drawn 4096
+    ahead straddle the blocks; each run's theta equals its run alone (one block of 4096)."""
+    sc = wm.Scenario(
+        wm.plants.single_link_robot(),
+        paper_gains("paper-opt"),
+        t_final=50.0,
+        dt=0.01,
+        watermark=make_watermark("chaotic"),
+        noise=wm.UniformNoise(0.05, 0.05),
+    )
+    batch = wm.simulate_batch(sc, [5, 6, 7], batch_size=3)
+    for seed, res in zip([5, 6, 7], batch, strict=True):
+        np.testing.assert_array_equal(res.theta, wm.simulate(sc, seed=seed).theta)
