@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -347,3 +348,15 @@ def test_a_loop_that_is_not_hurwitz_records_its_negative_rate_bound(scalar_poly)
                          "n_samples": 1000}  # fmt: skip
     # a bisection of optimal and infeasible solves only says its rate, no solver trouble
     assert c.message.startswith(f"observer: certified rate {c.eps1:.6g}; controller:")
+
+
+def test_a_merged_term_keeps_its_scale_when_a_later_member_represents_it():
+    # x0 x1^2 and 4 x0 x1^2 on x0 in [0, 1]: the square encloses tighter, so the second
+    # atom represents the group (ratio 4) and the entry 5 x0 x1^2 spans exactly [0, 5]
+    x = ca.SX.sym("x", 3)
+    loose, tight = (x[0] * x[1]) * x[1], x[0] * (2 * x[1]) ** 2
+    f = ca.vertcat(x[2] * (loose + tight) - x[0], -x[1], -x[2])
+    plant = wm.Plant(x, f, [[0], [0], [1]], [[1, 0, 0]], [[0]])
+    poly = wm.JacobianPolytope.from_box(plant, [0, -1, -1], [1, 1, 1])
+    entry = np.array(poly.vertices)[:, 0, 2]
+    assert entry.min() == 0.0 and entry.max() == pytest.approx(5.0, rel=1e-12)
