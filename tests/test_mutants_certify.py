@@ -360,3 +360,12 @@ def test_a_merged_term_keeps_its_scale_when_a_later_member_represents_it():
     poly = wm.JacobianPolytope.from_box(plant, [0, -1, -1], [1, 1, 1])
     entry = np.array(poly.vertices)[:, 0, 2]
     assert entry.min() == 0.0 and entry.max() == pytest.approx(5.0, rel=1e-12)
+
+
+def test_enclose_refuses_an_x_that_is_not_a_symbolic_column():
+    from wmcasadi.model._intervals import enclose
+
+    y = ca.SX.sym("y", 2)
+    for bad in (2 * y, y.T):  # an expression of symbols; a row of symbols
+        with pytest.raises(wm.InvalidInputError, match="x must be a column of purely symbolic"):
+            enclose(y[0] * y[1], bad, [-1, -1], [1, 1])
