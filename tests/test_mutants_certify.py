@@ -369,3 +369,15 @@ def test_enclose_refuses_an_x_that_is_not_a_symbolic_column():
     for bad in (2 * y, y.T):  # an expression of symbols; a row of symbols
         with pytest.raises(wm.InvalidInputError, match="x must be a column of purely symbolic"):
             enclose(y[0] * y[1], bad, [-1, -1], [1, 1])
+
+
+@pytest.mark.parametrize("power, scale", [(3.5, 1.0), (3.0, 4.0)])
+def test_a_power_and_a_division_by_a_constant_keep_their_range(power, scale):
+    # J[0, 1] = x0^p / scale on x0 in [0, 2]: the polytope spans exactly [0, 2^p / scale]
+    x = ca.SX.sym("x", 2)
+    term = x[0] ** power if scale == 1.0 else x[0] ** power / scale
+    plant = wm.Plant(x, ca.vertcat(x[1] * term - x[0], -x[1]), [[0], [1]], [[1, 0]], [[0]])
+    poly = wm.JacobianPolytope.from_box(plant, [0, -1], [2, 1])
+    entry = np.array(poly.vertices)[:, 0, 1]
+    assert entry.min() == pytest.approx(0.0, abs=1e-12)
+    assert entry.max() == pytest.approx(2.0**power / scale, rel=1e-12)
