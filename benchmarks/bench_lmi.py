@@ -51,7 +51,6 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
-import casadi as ca
 import cvxpy as cp
 import numpy as np
 from _common import load_line, machine_header, table
@@ -62,18 +61,6 @@ import wmcasadi.certify.lmi as lmi
 import wmcasadi.certify.verification as verification
 from wmcasadi.certify._vertex_lmi import VertexBasis
 from wmcasadi.certify._working_set import VertexCondition
-
-
-def tank_chain(k: int) -> wm.Plant:
-    """k tanks in series, one tanh each: 2^k polytope vertices."""
-    x = ca.SX.sym("x", k)
-    f = [-1.5 * x[0] + 0.5 * ca.tanh(x[0])]
-    f += [-1.5 * x[i] + 0.5 * ca.tanh(x[i]) + x[i - 1] for i in range(1, k)]
-    B = np.zeros((k, 1))
-    B[0, 0] = 1.0
-    C = np.zeros((1, k))
-    C[0, -1] = 0.5
-    return wm.Plant(x, ca.vertcat(*f), B=B, C=C, D=[[1.0]], name=f"tank_chain_{k}")
 
 
 def _patch(real: Any, name: str, new: Any) -> list[Any]:
@@ -250,7 +237,7 @@ def main() -> None:
     rows, scale = [], {}
     k_min = max(1, int(math.log2(args.min_vertices)))
     for k in range(k_min, int(math.log2(args.max_vertices)) + 1):
-        plant = tank_chain(k)
+        plant = wm.plants.tank_chain(k)
         poly = wm.JacobianPolytope.from_box(plant, -np.full(k, np.inf), np.full(k, np.inf))
         V = poly.n_vertices
         modes = ["reuse"] + ["allvert"] * (32 <= V <= args.allvert_max_vertices)

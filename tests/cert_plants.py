@@ -50,15 +50,3 @@ def lemma3_gains(poly: wm.JacobianPolytope, eps_K: float = 2.0, eps_L: float = 1
     cp.Problem(cp.Minimize(t), cons).solve(solver="CLARABEL")
     L = np.linalg.solve(R.value, W.value)
     return wm.Gains(K, L, np.array([[1.0]]), name="vdp-lemma3")
-
-
-def tank_chain(k: int) -> wm.Plant:
-    """k tanks in series (benchmarks/bench_lmi.py): 2^k vertices spanning k directions."""
-    x = ca.SX.sym("x", k)
-    f = [-1.5 * x[0] + 0.5 * ca.tanh(x[0])]
-    f += [-1.5 * x[i] + 0.5 * ca.tanh(x[i]) + x[i - 1] for i in range(1, k)]
-    B = np.zeros((k, 1))
-    B[0, 0] = 1.0
-    C = np.zeros((1, k))
-    C[0, -1] = 0.5
-    return wm.Plant(x, ca.vertcat(*f), B=B, C=C, D=[[1.0]], name=f"tank_chain_{k}")

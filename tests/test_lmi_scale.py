@@ -15,7 +15,6 @@ from collections.abc import Iterator
 import cvxpy as cp
 import numpy as np
 import pytest
-from cert_plants import tank_chain
 
 import wmcasadi as wm
 import wmcasadi.certify.lmi as lmi
@@ -30,7 +29,8 @@ pytestmark = pytest.mark.filterwarnings("ignore::wmcasadi.exceptions.DegenerateD
 
 @pytest.fixture(scope="module")
 def chain() -> wm.JacobianPolytope:
-    return wm.JacobianPolytope.from_box(tank_chain(3), -np.full(3, np.inf), np.full(3, np.inf))
+    inf = np.full(3, np.inf)
+    return wm.JacobianPolytope.from_box(wm.plants.tank_chain(3), -inf, inf)
 
 
 @pytest.fixture(scope="module")

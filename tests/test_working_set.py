@@ -14,7 +14,6 @@ from collections.abc import Iterator
 import cvxpy as cp
 import numpy as np
 import pytest
-from cert_plants import tank_chain
 
 import wmcasadi as wm
 import wmcasadi.certify._working_set as ws
@@ -27,7 +26,8 @@ NOISE = wm.UniformNoise(0.05, 0.05)
 
 @pytest.fixture(scope="module")
 def chain64() -> wm.JacobianPolytope:
-    return wm.JacobianPolytope.from_box(tank_chain(6), -np.full(6, np.inf), np.full(6, np.inf))
+    inf = np.full(6, np.inf)
+    return wm.JacobianPolytope.from_box(wm.plants.tank_chain(6), -inf, inf)
 
 
 # an observer gain with a Hurwitz A - L C at every vertex of the chain (near the one

@@ -13,6 +13,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .._validation import check_int
 from ._literature import BALL_AND_BEAM_PARAMETERS as BALL_AND_BEAM_PARAMETERS
 from ._literature import CSTR_PARAMETERS as CSTR_PARAMETERS
 from ._literature import TANK_PARAMETERS as TANK_PARAMETERS
@@ -29,6 +30,7 @@ __all__ = [
     "single_link_robot",
     "linear_plant",
     "three_state_example",
+    "tank_chain",
     "PlantSetup",
     "van_der_pol",
     "duffing",
@@ -102,6 +104,25 @@ def linear_plant(A: Any, B: Any, C: Any, D: Any, *, name: str = "linear") -> Pla
     n = A_.shape[0]
     x = ca.SX.sym("x", n)
     return Plant(x, ca.mtimes(ca.DM(A_), x), B, C, D, name=name)
+
+
+def tank_chain(k: int) -> Plant:
+    """``k`` stages in series, one tanh each: a plant whose polytope has ``2^k`` vertices.
+
+    ``x0' = -1.5 x0 + 0.5 tanh(x0) + u``, ``xi' = -1.5 xi + 0.5 tanh(xi) + x(i-1)``,
+    ``y = 0.5 x(k-1) + u``. Each stage's ``tanh(xi)^2`` is one scheduling parameter on all of
+    R^k, so the vertex count is set by ``k`` alone: the plant of the LMI-scale benchmark
+    (``benchmarks/bench_lmi.py``, ``docs/lmi_scale.md``) and its tests.
+    """
+    k = check_int("k", k)
+    x = ca.SX.sym("x", k)
+    f = [-1.5 * x[0] + 0.5 * ca.tanh(x[0])]
+    f += [-1.5 * x[i] + 0.5 * ca.tanh(x[i]) + x[i - 1] for i in range(1, k)]
+    B = np.zeros((k, 1))
+    B[0, 0] = 1.0
+    C = np.zeros((1, k))
+    C[0, -1] = 0.5
+    return Plant(x, ca.vertcat(*f), B=B, C=C, D=[[1.0]], name=f"tank_chain_{k}")
 
 
 def three_state_example() -> Plant:
