@@ -21,7 +21,7 @@ from ..experiments.montecarlo import monte_carlo
 from ..experiments.result import MonteCarloResult
 from ..experiments.thresholds import THRESHOLD_KINDS, Threshold, threshold_for
 from ..model.polytope import JacobianPolytope
-from ..paper.constants import paper_gains
+from ..paper.constants import PAPER_GAINS, paper_gains
 from ..paper.plant_specs import plant_scenario, plant_spec, resolve_plant
 from ..paper.setups import (
     ATTACK_START,
@@ -199,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         writable_dir("--out", args.out)  # before the work, so that it is never lost
     choice = None if args.plant in (None, "robot") else resolve_plant(args.plant)
-    paper = args.gains in ("paper-initial", "paper-opt")
+    paper = args.gains in PAPER_GAINS
     if choice is not None and paper:
         raise InvalidInputError(
             f"--gains {args.gains}: the paper's gains are for the robot; give --gains FILE"

@@ -19,6 +19,7 @@ from typing import Any
 
 from .._io import jsonable
 from ..exceptions import InvalidInputError
+from ..paper.constants import PAPER_GAINS
 from ..paper.plant_specs import certified_threshold, plant_scenario, plant_spec, resolve_plant
 from ..paper.setups import (
     ATTACK_START,
@@ -104,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         writable_dir("--out", args.out)  # before the run, so that it is never lost
     choice = None if args.plant in (None, "robot") else resolve_plant(args.plant)
     poly = robot_polytope() if choice is None else choice.polytope
-    if choice is not None and args.gains in ("paper-initial", "paper-opt"):
+    if choice is not None and args.gains in PAPER_GAINS:
         raise InvalidInputError(
             f"--gains {args.gains}: the paper's gains are for the robot; give --gains FILE "
             f"(a design of {poly.plant.name}, e.g. from wmcasadi design --plant {args.plant})"

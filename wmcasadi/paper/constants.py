@@ -9,6 +9,7 @@ from ..gains import Gains
 __all__ = [
     "DEFAULT_RUNS",
     "FAST_RUNS",
+    "PAPER_GAINS",
     "PAPER_INITIAL_GAINS",
     "PAPER_OPT_GAINS",
     "PAPER_TABLES",
@@ -36,12 +37,15 @@ PAPER_OPT_GAINS = Gains(
 )
 
 
+#: The printed gain sets by the names the CLI and the setups take.
+PAPER_GAINS: dict[str, Gains] = {"paper-initial": PAPER_INITIAL_GAINS, "paper-opt": PAPER_OPT_GAINS}
+
+
 def paper_gains(name: str) -> Gains:
     """Return ``paper-initial`` or ``paper-opt``."""
-    table = {"paper-initial": PAPER_INITIAL_GAINS, "paper-opt": PAPER_OPT_GAINS}
-    if name not in table:
-        raise ValueError(f"unknown paper gain set {name!r}; expected one of {sorted(table)}")
-    return table[name]
+    if name not in PAPER_GAINS:
+        raise ValueError(f"unknown paper gain set {name!r}; expected one of {sorted(PAPER_GAINS)}")
+    return PAPER_GAINS[name]
 
 
 #: Tables I (chaotic) and II (Bernoulli) as printed: 1000 runs per row, rates in [0, 1],

@@ -24,7 +24,7 @@ from ..signals.chaotic import ChaoticWatermark
 from ..signals.noise import UniformNoise
 from ..signals.watermarks import BernoulliWatermark, GaussianWatermark, NoWatermark, Watermark
 from ..simulation.scenario import Scenario
-from .constants import paper_gains
+from .constants import PAPER_GAINS, paper_gains
 
 if TYPE_CHECKING:
     from ..certify.thresholds import TheoreticalThreshold
@@ -199,7 +199,7 @@ def gains_for(spec: str, poly: JacobianPolytope) -> Gains:
     CertificateError
         The design file fails its re-verification on ``poly``.
     """
-    if spec in ("paper-initial", "paper-opt"):
+    if spec in PAPER_GAINS:
         return paper_gains(spec)
     doc = read_json(spec, "gains")
     if not (isinstance(doc, dict) and doc.get("format") == DESIGN_FORMAT):
