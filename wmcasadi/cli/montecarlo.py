@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -205,6 +206,7 @@ def run(args: argparse.Namespace) -> int:
             f"--gains {args.gains}: the paper's gains are for the robot; give --gains FILE"
         )
 
+    @functools.cache  # built once, for the gains file and the threshold alike
     def polytope() -> JacobianPolytope:
         # the robot's only when needed: the paper's gains at a given threshold need none (0.7 s)
         return robot_polytope() if choice is None else choice.polytope
