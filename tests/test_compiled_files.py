@@ -38,6 +38,7 @@ loop = sc.compiled(2)
 second = wm.simulate_batch(sc, [0, 1], batch_size=2)
 print(json.dumps({
     "rk4_backend": fast.settings["rk4_backend"], "rk4_note": fast.settings["rk4_note"],
+    "rk4_vector_math": fast.settings["rk4_vector_math"],
     "cvodes_backend": loop.backend, "cvodes_note": loop.backend_note,
     "warnings": [str(w.message) for w in caught],
     "cwd_during": os.listdir("."), "tmp_during": os.listdir(tempfile.gettempdir()),
@@ -91,8 +92,12 @@ def test_without_a_compiler_both_loops_run_on_the_vm_and_say_so(tmp_path, with_c
     assert out["cvodes_backend"] == "vm" and "no C compiler" in out["cvodes_note"]
     assert out["cwd_during"] == [] and out["tmp_during"] == []
     assert left == {"cwd": [], "cache": [], "tmp": []}
-    # the VM does the same operations in the same order as the C code
+    # the VM does the same operations in the same order as the C code (libmvec's vector
+    # functions, where the C code calls them, are within 4 ulp of libm's)
     ref, _ = with_compiler
-    np.testing.assert_array_equal(out["g_rk4"], ref["g_rk4"])
+    if ref["rk4_vector_math"]:
+        np.testing.assert_allclose(out["g_rk4"], ref["g_rk4"], rtol=1e-12, atol=0.0)
+    else:
+        np.testing.assert_array_equal(out["g_rk4"], ref["g_rk4"])
     np.testing.assert_array_equal(out["g_first"], ref["g_first"])
     np.testing.assert_array_equal(out["g_second"], ref["g_second"])

@@ -20,7 +20,7 @@ from wmcasadi.cli.main import main
 from wmcasadi.paper.constants import paper_gains
 from wmcasadi.paper.setups import robot_scenario
 from wmcasadi.signals import _compiled
-from wmcasadi.simulation import _cache
+from wmcasadi.simulation import _cache, _lanes
 from wmcasadi.simulation.simulate import summarise_batch
 
 T_FINAL, START = 30.0, 21.0  # a 30 s replay protocol (lag = start, replay of 9 s)
@@ -176,20 +176,42 @@ def _fresh_loops(monkeypatch) -> None:
     monkeypatch.setattr(_cache, "_loops", OrderedDict())
 
 
-def test_without_a_compiler_it_runs_on_the_vm_and_says_so(monkeypatch, bernoulli, runs):
+def _scalar_c_run(monkeypatch, scenario: wm.Scenario) -> wm.SimulationResult:
+    """``scenario`` on the lane kernel built without libmvec (libm's calls, as the VM)."""
     _fresh_loops(monkeypatch)
-    monkeypatch.setattr(_compiled, "find_compiler", lambda: None)
+    with monkeypatch.context() as m:
+        m.setattr(_lanes, "has_avx2", lambda: False)
+        res = wm.simulate(scenario, seed=0)
+    assert res.settings["rk4_backend"] == "c" and "libmvec" not in res.settings["rk4_note"]
+    _fresh_loops(monkeypatch)
+    return res
+
+
+def _agree_with_the_vector_build(vm: np.ndarray, vector: np.ndarray, note: str) -> None:
+    """libmvec's functions are within 4 ulp of libm's: on this stable loop the traces agree
+    to round-off (bit for bit without libmvec)."""
+    if "libmvec" in note:
+        np.testing.assert_allclose(vm, vector, rtol=1e-12, atol=0.0)
+    else:
+        np.testing.assert_array_equal(vm, vector)
+
+
+def test_without_a_compiler_it_runs_on_the_vm_and_says_so(monkeypatch, bernoulli, runs):
     fast = dataclasses.replace(bernoulli, integrator="rk4")
+    scalar = _scalar_c_run(monkeypatch, fast)
+    monkeypatch.setattr(_compiled, "find_compiler", lambda: None)
     with pytest.warns(UserWarning, match="virtual machine.*no C compiler"):
         res = wm.simulate(fast, seed=0)
     assert res.settings["rk4_backend"] == "vm"
     assert "no C compiler" in res.settings["rk4_note"]
-    # same operations in the same order: the VM and the C code agree bit for bit
-    np.testing.assert_array_equal(res.g, runs["rk4"].g)
+    # same operations in the same order: the VM and the scalar C code agree bit for bit
+    np.testing.assert_array_equal(res.g, scalar.g)
+    _agree_with_the_vector_build(res.g, runs["rk4"].g, runs["rk4"].settings["rk4_note"])
 
 
 def test_a_failing_compiler_falls_back_to_the_vm(monkeypatch, tmp_path, bernoulli, runs):
     _fresh_loops(monkeypatch)
+    scalar = _scalar_c_run(monkeypatch, dataclasses.replace(bernoulli, integrator="rk4"))
     fake = tmp_path / "cc"
     fake.write_text("#!/bin/sh\necho 'cc: internal error' >&2\nexit 3\n")
     fake.chmod(0o755)
@@ -207,7 +229,8 @@ def test_a_failing_compiler_falls_back_to_the_vm(monkeypatch, tmp_path, bernoull
     )
     # the same draws (time-major) and steps before the attack: a prefix of the 30 s run
     k = round(3.0 / 0.01)
-    np.testing.assert_array_equal(res.g[:k], runs["rk4"].g[:k])
+    np.testing.assert_array_equal(res.g[:k], scalar.g[:k])
+    _agree_with_the_vector_build(res.g[:k], runs["rk4"].g[:k], runs["rk4"].settings["rk4_note"])
 
 
 def test_rk4_scenario_pickles_and_simulates_the_same(bernoulli, runs):

@@ -7,6 +7,7 @@ the whole horizon, and ``e^t`` for where an unstable run crosses the blow-up bou
 
 from __future__ import annotations
 
+import math
 from contextlib import nullcontext
 
 import casadi as ca
@@ -18,7 +19,7 @@ from wmcasadi.signals import _compiled
 from wmcasadi.signals.noise import UniformNoise
 from wmcasadi.signals.watermarks import BernoulliWatermark
 from wmcasadi.simulation import _cache
-from wmcasadi.simulation._lanes import lane_kernel, lane_source
+from wmcasadi.simulation._lanes import has_avx2, lane_kernel, lane_source
 from wmcasadi.simulation.simulate import summarise_batch
 
 pytestmark = pytest.mark.skipif(_compiled.find_compiler() is None, reason="no C compiler")
@@ -52,11 +53,23 @@ def _inputs(B: int, L: int, rng: np.random.Generator) -> list[np.ndarray]:
     return [W, XI, ATT, TH]
 
 
+def _vm_equal(vector_math: bool):
+    """Bit for bit without libmvec; within a few ulp with it (4 ulp per function, glibc)."""
+    if not vector_math:
+        return np.testing.assert_array_equal
+    return lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("vector_math", [False, True])
 @pytest.mark.parametrize("B", [1, 5, 8])  # 5: the last lane group is padded
-def test_lane_kernel_equals_the_vm_bit_for_bit(B):
+def test_lane_kernel_equals_the_vm(B, vector_math):
+    if vector_math and not has_avx2():
+        pytest.skip("libmvec's AVX2 functions need an x86-64 glibc machine with AVX2")
     step = _step()
-    kernel, note = lane_kernel(step, "lanes_test_kernel")
+    kernel, note = lane_kernel(step, "lanes_test_kernel", vector_math=vector_math)
     assert kernel is not None, note
+    assert kernel.vector_math == vector_math and ("libmvec" in note) == vector_math
+    equal = _vm_equal(vector_math)
     L = 60
     rng = np.random.default_rng(4)
     S0 = rng.uniform(-0.5, 0.5, (B, 3))
@@ -67,8 +80,8 @@ def test_lane_kernel_equals_the_vm_bit_for_bit(B):
     vm = step.mapaccum("acc", L)
     for b in range(B):
         s_next, o = vm(S0[b], *(a[b].T for a in inputs))
-        np.testing.assert_array_equal(after[b], np.array(s_next).T)
-        np.testing.assert_array_equal(out[b], np.array(o).T)
+        equal(after[b], np.array(s_next).T)
+        equal(out[b], np.array(o).T)
         np.testing.assert_array_equal(S[b], after[b, -1])
     # a shared anchor row (th_stride 0) is every run's, and selected rows are those rows
     shared = inputs[:3] + [np.ascontiguousarray(inputs[3][0])]
@@ -76,7 +89,34 @@ def test_lane_kernel_equals_the_vm_bit_for_bit(B):
     assert kernel(S2, shared, True, None, out2, np.array([3, 0], dtype=np.intc), 1e3)
     for b in range(B):
         _, o = vm(S0[b], *(a[b].T for a in inputs[:3]), inputs[3][0].T)
-        np.testing.assert_array_equal(out2[b], np.array(o).T[:, [3, 0]])
+        equal(out2[b], np.array(o).T[:, [3, 0]])
+
+
+@pytest.mark.skipif(not has_avx2(), reason="libmvec's AVX2 functions need x86-64 glibc AVX2")
+def test_libmvec_functions_are_within_4_ulp_of_libm():
+    """glibc's stated bound for its vector functions, checked here against Python's math
+    module (libm) on 24,000 arguments per function, the kernel's way: 4 lanes per call."""
+    s, w = ca.SX.sym("s", 1), ca.SX.sym("w", 2)
+    xi, att, th = ca.SX.sym("xi", 1), ca.SX.sym("att", 1), ca.SX.sym("theta", 1)
+    x, pos = w[0], w[1]
+    funcs = [(ca.sin, math.sin, x), (ca.cos, math.cos, x), (ca.tan, math.tan, x),
+             (ca.atan, math.atan, x), (ca.tanh, math.tanh, x), (ca.exp, math.exp, x),
+             (ca.log, math.log, pos)]  # fmt: skip
+    out = ca.vertcat(*(f(a) for f, _, a in funcs))
+    step = ca.Function("step", [s, w, xi, att, th], [s, out])
+    kernel, note = lane_kernel(step, "lanes_test_libmvec", vector_math=True)
+    assert kernel is not None and kernel.vector_math, note
+    rng = np.random.default_rng(7)
+    B, L = 8, 3000
+    W = np.stack([rng.uniform(-30, 30, (B, L)), np.exp(rng.uniform(-30, 30, (B, L)))], axis=2)
+    inputs = [W, np.zeros((B, L, 1)), np.zeros((B, L, 1)), np.zeros((B, L, 1))]
+    got = np.empty((B, L, len(funcs)))
+    assert kernel(np.zeros((B, 1)), inputs, False, None, got, np.arange(7, dtype=np.intc), 1.0)
+    args = {id(x): W[..., 0].ravel(), id(pos): W[..., 1].ravel()}
+    for i, (_, ref, a) in enumerate(funcs):
+        want = np.array([ref(v) for v in args[id(a)]])
+        ulps = np.abs(got[..., i].ravel() - want) / np.spacing(np.abs(want))
+        assert ulps.max() <= 4.0, (ref.__name__, ulps.max())
 
 
 def test_lane_kernel_flags_a_run_that_leaves_the_bound():

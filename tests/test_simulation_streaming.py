@@ -106,12 +106,17 @@ def test_memory_does_not_grow_with_the_horizon(robot):
     peaks = {}
     for t_final in (100.0, 1000.0):
         long = dataclasses.replace(sc, t_final=t_final)
-        tracemalloc.start()
-        try:
-            res = wm.simulate(long, seed=1)
-            peaks[t_final] = tracemalloc.get_traced_memory()[1]
-        finally:
-            tracemalloc.stop()
+        # the smaller of two peaks: one call may also grow the interpreter's table of
+        # interned strings (1.9 MB, seen when other tests ran first), whatever the horizon
+        measured = []
+        for _ in range(2):
+            tracemalloc.start()
+            try:
+                res = wm.simulate(long, seed=1)
+                measured.append(tracemalloc.get_traced_memory()[1])
+            finally:
+                tracemalloc.stop()
+        peaks[t_final] = min(measured)
         assert res.t.size == 101 and res.t[-1] == t_final
         assert peaks[t_final] <= _memory.estimate_memory(long, 1, 1).total
     # full traces of the long run would be 100001 samples x 161 bytes = 16 MB, and the

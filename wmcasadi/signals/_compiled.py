@@ -161,14 +161,19 @@ def compile_function(
         return out
 
 
-def compile_library(name: str, source: str) -> tuple[str | None, str]:
+def compile_library(
+    name: str, source: str, *, flags: Sequence[str] = (), libs: Sequence[str] = ()
+) -> tuple[str | None, str]:
     """C ``source`` (no CasADi API: the caller loads it with ``ctypes``) compiled into a
-    shared library, cached on disk as :func:`compile_function`'s: its path and the path
-    again as the note, or None and why (no compiler, or the compiler's error)."""
+    shared library, cached on disk as :func:`compile_function`'s, with ``flags`` after
+    :data:`COMPILE_FLAGS` and ``libs`` (e.g. ``"-lmvec"``) before ``-lm``, both part of the
+    cache key: its path and the path again as the note, or None and why (no compiler, or
+    the compiler's error)."""
     cc = find_compiler()
     if cc is None:
         return None, _no_compiler()
-    lib, note = _cached_library(name, _source_key(source, cc), source, cc)
+    extra = (*flags, *libs)
+    lib, note = _cached_library(name, _source_key(source, cc, extra), source, cc, extra)
     return (None if lib is None else str(lib)), note
 
 
@@ -177,19 +182,21 @@ def _no_compiler() -> str:
     return f"no C compiler found ({wanted!r} is not on the PATH)"
 
 
-def _source_key(source: str, cc: str) -> str:
+def _source_key(source: str, cc: str, extra: Sequence[str] = ()) -> str:
     """SHA-256 of the source, the compiler and its flags: the library's cache key."""
-    return hashlib.sha256(
-        "\n".join([source, _compiler_id(cc), " ".join(COMPILE_FLAGS)]).encode()
-    ).hexdigest()
+    flags = " ".join((*COMPILE_FLAGS, *extra))
+    return hashlib.sha256("\n".join([source, _compiler_id(cc), flags]).encode()).hexdigest()
 
 
-def _cached_library(name: str, key: str, source: str, cc: str) -> tuple[Path | None, str]:
-    """The library of ``source`` in the disk cache, compiled if it is not there yet: its
-    path and the path as the note, or None and the compiler's error."""
+def _cached_library(
+    name: str, key: str, source: str, cc: str, extra: Sequence[str] = ()
+) -> tuple[Path | None, str]:
+    """The library of ``source`` in the disk cache, compiled (with the ``extra`` flags and
+    libraries) if it is not there yet: its path and the path as the note, or None and the
+    compiler's error."""
     lib = cache_dir() / f"{name}_{key[:24]}.so"
     if not lib.exists():
-        error = _build(lib, source, cc)
+        error = _build(lib, source, cc, extra)
         if error:
             return None, error
     return lib, str(lib)
@@ -205,15 +212,16 @@ def _load(f: ca.Function, key: str, source: str, cc: str, options: dict[str, Any
         return Compiled(f, "vm", f"could not load {lib}: {str(exc).splitlines()[-1]}")
 
 
-def _build(lib: Path, source: str, cc: str) -> str:
-    """Compile ``source`` into ``lib`` (atomically); the error text, or "" on success."""
+def _build(lib: Path, source: str, cc: str, extra: Sequence[str] = ()) -> str:
+    """Compile ``source`` into ``lib`` (atomically) with the ``extra`` flags and libraries
+    (after the common flags, before ``-lm``); the error text, or "" on success."""
     fd, tmp = tempfile.mkstemp(suffix=".c", dir=lib.parent)
     tmp_c = Path(tmp)
     tmp_so = tmp_c.with_suffix(".so")
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(source)
-        cmd = [cc, *COMPILE_FLAGS, str(tmp_c), "-o", str(tmp_so), "-lm"]
+        cmd = [cc, *COMPILE_FLAGS, str(tmp_c), "-o", str(tmp_so), *extra, "-lm"]
         try:
             res = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
         except (OSError, subprocess.SubprocessError) as exc:

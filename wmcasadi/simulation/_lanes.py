@@ -8,8 +8,10 @@ w3`` on vectors of GCC's vector extension; libm functions and comparisons lane b
 which the C compiler turns into SIMD instructions, and the steps of a whole chunk as one
 loop around it, so that a call advances ``B`` runs by ``L`` steps without leaving C.  The
 operations and their order are those of CasADi's virtual machine (the same IEEE
-operations, the same libm calls, no contraction), so the numbers are the VM's bit for bit
-(tests/test_fastpath.py); an instruction outside ``_VECTOR`` / ``_BINARY`` / ``_UNARY``
+operations, the same libm calls, no contraction), so the numbers of the scalar build are
+the VM's bit for bit (tests/test_lanes.py); on an AVX2 machine with glibc the default
+build calls libmvec's vector functions instead of libm's (:data:`_VECTOR_MATH`, within 4
+ulp; docs/simulation.md).  An instruction outside ``_VECTOR`` / ``_BINARY`` / ``_UNARY``
 makes :func:`lane_source` return None, and a compiler without the vector extension fails
 the build: the caller then keeps CasADi's own generated code.
 
@@ -24,7 +26,10 @@ non-finite or left ``[-bound, bound]`` in this call.
 from __future__ import annotations
 
 import ctypes
+import platform
 from collections.abc import Sequence
+from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -34,7 +39,26 @@ from numpy.typing import NDArray
 from .._validation import FloatArray
 from ..signals._compiled import compile_library
 
-__all__ = ["LANES", "LaneKernel", "lane_kernel", "lane_source"]
+__all__ = ["LANES", "LaneKernel", "has_avx2", "lane_kernel", "lane_source"]
+
+#: glibc's vector math library (libmvec): the AVX2 variants, 4 doubles per call, of the libm
+#: functions printed lane by lane otherwise (glibc 2.22 has sin, cos, exp and log, 2.35 the
+#: others; a build that does not link falls back to the scalar calls).  Within 4 ulp of libm
+#: (glibc's manual), not its bit pattern; on the robot's loop a cosine costs 1.2 ns here
+#: against 6.9 ns for four scalar calls' share, and the 8 cosines per step were a fifth of
+#: a Monte-Carlo run's CPU time.
+_VECTOR_MATH = {
+    ca.OP_SIN: "_ZGVdN4v_sin",
+    ca.OP_COS: "_ZGVdN4v_cos",
+    ca.OP_EXP: "_ZGVdN4v_exp",
+    ca.OP_LOG: "_ZGVdN4v_log",
+    ca.OP_TAN: "_ZGVdN4v_tan",
+    ca.OP_TANH: "_ZGVdN4v_tanh",
+    ca.OP_ATAN: "_ZGVdN4v_atan",
+}
+
+#: Flags and libraries of a build with vector math: AVX2 only (one variant, no clones).
+_VECTOR_BUILD = {"flags": ("-mavx2", "-Wl,--no-undefined"), "libs": ("-lmvec",)}
 
 #: Runs advanced side by side, one AVX2 register of doubles per value (GCC's vector
 #: extension: the compiler keeps the step's values in registers, as in CasADi's scalar
@@ -94,14 +118,7 @@ static inline __attribute__((always_inline)) vd bc(double c) {{
   return r;
 }}
 
-/* {n_in} inputs (s, w, xi, att, theta), 2 outputs (s_next, out) of one run's step;
-   compiled for AVX2 and for the baseline CPU, chosen when the library is loaded */
-#if defined(__x86_64__) && defined(__has_attribute)
-#if __has_attribute(target_clones)
-__attribute__((target_clones("avx2", "default")))
-#endif
-#endif
-int {name}(int B, int L, double *S, const double *W, const double *XI,
+{isa}int {name}(int B, int L, double *S, const double *W, const double *XI,
            const double *ATT, const double *TH, long th_stride, double *AFTER,
            double *OUT, const int *sel, int n_sel, double bound, int *bad)
 {{
@@ -159,17 +176,58 @@ def _literal(value: float) -> str:
     return v.hex()
 
 
-def lane_source(step: ca.Function, name: str) -> str | None:
+#: The kernel's ISA: compiled for AVX2 and for the baseline CPU, chosen when the library is
+#: loaded; or, with vector math, for AVX2 only (the build's -mavx2).
+_CLONES = """\
+/* {n_in} inputs (s, w, xi, att, theta), 2 outputs (s_next, out) of one run's step;
+   compiled for AVX2 and for the baseline CPU, chosen when the library is loaded */
+#if defined(__x86_64__) && defined(__has_attribute)
+#if __has_attribute(target_clones)
+__attribute__((target_clones("avx2", "default")))
+#endif
+#endif
+"""
+_AVX2 = """\
+/* {n_in} inputs (s, w, xi, att, theta), 2 outputs (s_next, out) of one run's step;
+   compiled for AVX2, with libmvec's vector functions */
+{declarations}
+"""
+
+
+def has_avx2() -> bool:
+    """True on x86-64 Linux with glibc when the CPU and the kernel support AVX2 (the flags
+    of ``/proc/cpuinfo``): a lane kernel with libmvec's vector functions can run."""
+    if platform.system() != "Linux" or platform.machine() not in ("x86_64", "AMD64"):
+        return False
+    if platform.libc_ver()[0] != "glibc":
+        return False
+    return " avx2 " in f" {_cpu_flags()} "
+
+
+@lru_cache(maxsize=1)
+def _cpu_flags() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return ""
+
+
+def lane_source(step: ca.Function, name: str, *, vector_math: bool = False) -> str | None:
     """C source of the lane kernel ``name`` for ``step`` ``(s, w, xi, att, theta) ->
     (s_next, out)`` (dense column vectors), or None if it holds an operation this emitter
-    does not print."""
+    does not print.  With ``vector_math`` the functions of :data:`_VECTOR_MATH` are
+    libmvec's AVX2 calls (the source then needs :data:`_VECTOR_BUILD`), else libm's lane
+    by lane, the VM's bit for bit."""
     sizes = [step.nnz_in(i) for i in range(step.n_in())]
     n_s, n_out = step.nnz_out(0), step.nnz_out(1)
     if step.n_in() != 5 or step.n_out() != 2 or sizes[0] != n_s:
         return None
     if any(not step.sparsity_in(i).is_dense() for i in range(5)):
         return None
-    body, used = [], {0}
+    body, used, calls = [], {0}, set()
     lanes = "for (j = 0; j < NL; ++j) "
     for k in range(step.n_instructions()):
         op, out = step.instruction_id(k), step.instruction_output(k)
@@ -192,12 +250,21 @@ def lane_source(step: ca.Function, name: str) -> str | None:
         elif op in _BINARY:
             expr = _BINARY[op].format(x=f"w{arg[0]}[j]", y=f"w{arg[1]}[j]")
             body.append(f"{lanes}{o}[j] = {expr};")
+        elif vector_math and op in _VECTOR_MATH:
+            calls.add(_VECTOR_MATH[op])
+            body.append(f"{o} = {_VECTOR_MATH[op]}(w{arg[0]});")
         elif op in _UNARY:
             body.append(f"{lanes}{o}[j] = {_UNARY[op].format(x=f'w{arg[0]}[j]')};")
         else:
             return None
     loops = "".join(f"      {line}\n" for line in body)
-    fmt = dict(lanes=LANES, name=name, n_in=5, work=", ".join(f"w{i}" for i in sorted(used)),
+    if vector_math:
+        declarations = "".join(f"vd {c}(vd);\n" for c in sorted(calls))
+        isa = _AVX2.format(n_in=5, declarations=declarations)
+    else:
+        isa = _CLONES.format(n_in=5)
+    fmt = dict(lanes=LANES, name=name, isa=isa,
+               work=", ".join(f"w{i}" for i in sorted(used)),
                n_s=n_s, n_out=max(n_out, 1), n_1=sizes[1], n_2=sizes[2], n_3=sizes[3],
                n_4=sizes[4])  # fmt: skip
     return _HEAD.format(**fmt) + loops + _TAIL.format(**fmt)
@@ -207,13 +274,22 @@ class LaneKernel:
     """The compiled lane kernel of one step Function, called through ``ctypes`` on numpy
     memory (the GIL is released during a call)."""
 
-    def __init__(self, library: str, name: str, n_s: int, widths: tuple[int, ...]) -> None:
+    def __init__(
+        self,
+        library: str,
+        name: str,
+        n_s: int,
+        widths: tuple[int, ...],
+        *,
+        vector_math: bool = False,
+    ) -> None:
         fun = getattr(ctypes.CDLL(library), name)
         P = ctypes.c_void_p
         fun.argtypes = [ctypes.c_int, ctypes.c_int, P, P, P, P, P, ctypes.c_long, P, P, P,
                         ctypes.c_int, ctypes.c_double, P]  # fmt: skip
         fun.restype = ctypes.c_int
         self._fun, self.n_s, self.widths = fun, n_s, widths
+        self.vector_math = vector_math  # libmvec's functions: within 4 ulp of libm's
 
     def __call__(
         self,
@@ -248,17 +324,34 @@ class LaneKernel:
         return not bad.any()
 
 
-def lane_kernel(step: ca.Function, name: str = "rk4_lanes") -> tuple[LaneKernel | None, str]:
+def lane_kernel(
+    step: ca.Function, name: str = "rk4_lanes", *, vector_math: bool | None = None
+) -> tuple[LaneKernel | None, str]:
     """The lane kernel of ``step`` compiled and loaded, or None and why not (an operation
-    :func:`lane_source` does not print, no compiler, or the compiler's error)."""
-    source = lane_source(step, name)
-    if source is None:
+    :func:`lane_source` does not print, no compiler, or the compiler's error).
+
+    ``vector_math`` (default: :func:`has_avx2`) builds the AVX2 kernel with libmvec's vector
+    functions, and the scalar build if that one does not compile, link or load; False
+    builds the scalar one, whose numbers are CasADi VM's bit for bit.  The note is the
+    library and, for vector math, says so.
+    """
+    if lane_source(step, name) is None:
         return None, "the step holds an operation the lane emitter does not print"
-    library, note = compile_library(name, source)
-    if library is None:
-        return None, note
     widths = tuple(step.nnz_in(i) for i in range(1, 5))
-    try:
-        return LaneKernel(library, name, step.nnz_out(0), widths), note
-    except OSError as exc:  # a corrupt or foreign library in the cache
-        return None, f"could not load {library}: {exc}"
+    tried = []
+    wanted = has_avx2() if vector_math is None else vector_math
+    for vector in (True, False) if wanted else (False,):
+        source = lane_source(step, name, vector_math=vector)
+        assert source is not None  # the same instructions as above
+        build: dict[str, tuple[str, ...]] = _VECTOR_BUILD if vector else {}
+        library, note = compile_library(name, source, **build)
+        if library is None:
+            tried.append(note)
+            continue
+        try:
+            kernel = LaneKernel(library, name, step.nnz_out(0), widths, vector_math=vector)
+        except OSError as exc:  # a corrupt or foreign library in the cache
+            tried.append(f"could not load {library}: {exc}")
+            continue
+        return kernel, (f"{note} (AVX2, libmvec's vector functions)" if vector else note)
+    return None, "; ".join(tried)

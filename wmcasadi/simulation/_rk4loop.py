@@ -58,10 +58,13 @@ class Rk4Settings:
     h: float
     backend: str
     note: str
+    vector_math: bool = False  # libmvec's sin, cos, ...: within 4 ulp of libm's
 
     def describe(self) -> str:
         """Human-readable summary for messages and result settings."""
         where = "compiled C" if self.backend == "c" else "CasADi virtual machine"
+        if self.vector_math:
+            where += " (AVX2, libmvec)"
         return f"rk4, {self.substeps} step(s) of h = {self.h:g} s per sample, {where}"
 
 
@@ -144,7 +147,8 @@ class Rk4Loop:
             compiled = compile_function(step.mapaccum("rk4_run", self.steps))
             self._run, backend, note = compiled.function, compiled.backend, compiled.note
             self._buf, self._eval = self._run.buffer()
-        self.solver = Rk4Settings(int(substeps), self.dt / substeps, backend, note)
+        vector = self._kernel is not None and self._kernel.vector_math
+        self.solver = Rk4Settings(int(substeps), self.dt / substeps, backend, note, vector)
         if backend != "c":
             warnings.warn(
                 f"integrator='rk4' runs on CasADi's virtual machine, about 25x slower than "

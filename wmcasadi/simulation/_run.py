@@ -257,7 +257,9 @@ class _BatchRun:
         self.inputs = _Inputs(scenario, seeds, self.lay, theta)
         extra = {}
         if isinstance(self.loop, Rk4Loop):  # say where the fast path ran (C or the VM)
-            extra = {"rk4_backend": self.loop.solver.backend, "rk4_note": self.loop.solver.note}
+            solver = self.loop.solver
+            extra = {"rk4_backend": solver.backend, "rk4_note": solver.note,
+                     "rk4_vector_math": solver.vector_math}  # fmt: skip
         self.collector = BatchCollector(scenario, self.lay, self.B, extra, traces=traces)
         # a summary without a box needs no states: the fast path keeps only g's inputs
         self.lean = not traces and scenario.box is None
