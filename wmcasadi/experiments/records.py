@@ -97,6 +97,8 @@ def _running_max_rows(t: FloatArray, G: FloatArray) -> list[tuple[FloatArray, Fl
     """:func:`running_max_records` of each row of ``G`` ``(B, N)``, over all rows at once."""
     if G.shape[1] == 0:
         return [(np.zeros(0), np.zeros(0)) for _ in range(G.shape[0])]
+    if G.strides[1] != G.itemsize:  # scans along rows that stride across memory are slow
+        G = np.ascontiguousarray(G)
     prev = np.maximum.accumulate(G, axis=1)
     new = np.ones(G.shape, dtype=bool)
     np.greater(G[:, 1:], prev[:, :-1], out=new[:, 1:])
@@ -256,9 +258,11 @@ def records_from_results(
         return tuple(rec for r, i in zip(results, indices, strict=True)
                      for rec in records_from_results([r], [i], windows))  # fmt: skip
     G = np.stack([r.g for r in results])
-    healthy = t < T - _TOL if T is not None else np.ones(t.shape, dtype=bool)
-    healthy_rows = _running_max_rows(t[healthy], G[:, healthy])
-    attack_rows = _running_max_rows(t[~healthy], G[:, ~healthy])
+    # the samples before the attack are a prefix of the increasing grid: views of G's rows
+    # (a mask G[:, healthy] would copy into Fortran order: 13 against 2 ms per 64 runs)
+    k = t.size if T is None else int(np.searchsorted(t, T - _TOL, side="left"))
+    healthy_rows = _running_max_rows(t[:k], G[:, :k])
+    attack_rows = _running_max_rows(t[k:], G[:, k:])
     before = window_max(t, G, *windows.before)
     after = None if windows.after is None else window_max(t, G, *windows.after)
     return tuple(
