@@ -18,7 +18,7 @@ import wmcasadi as wm
 from wmcasadi.signals import _compiled
 from wmcasadi.signals.noise import UniformNoise
 from wmcasadi.signals.watermarks import BernoulliWatermark
-from wmcasadi.simulation import _cache
+from wmcasadi.simulation import _cache, _lanes
 from wmcasadi.simulation._lanes import has_avx2, lane_kernel, lane_source
 from wmcasadi.simulation.simulate import summarise_batch
 
@@ -117,6 +117,23 @@ def test_libmvec_functions_are_within_4_ulp_of_libm():
         want = np.array([ref(v) for v in args[id(a)]])
         ulps = np.abs(got[..., i].ravel() - want) / np.spacing(np.abs(want))
         assert ulps.max() <= 4.0, (ref.__name__, ulps.max())
+
+
+def test_a_vector_build_that_does_not_link_falls_back_to_libms_calls(monkeypatch, tmp_path):
+    monkeypatch.setenv("WMCASADI_CACHE_DIR", str(tmp_path))
+    no_lib = {"flags": ("-Wl,--no-undefined",), "libs": ("-lno_such_vector_library",)}
+    monkeypatch.setattr(_lanes, "_VECTOR_BUILD", no_lib)
+    kernel, note = lane_kernel(_step(), "lanes_test_fallback", vector_math=True)
+    assert kernel is not None and not kernel.vector_math, note
+    assert "libmvec" not in note
+    # the scalar build is the VM's bit for bit
+    B, L = 4, 20
+    rng = np.random.default_rng(3)
+    S0, inputs = rng.uniform(-0.5, 0.5, (B, 3)), _inputs(B, L, rng)
+    S, after, out = S0.copy(), np.empty((B, L, 3)), np.empty((B, L, 4))
+    assert kernel(S, inputs, False, after, out, np.arange(4, dtype=np.intc), 1e3)
+    s_next, _ = _step().mapaccum("acc", L)(S0[1], *(a[1].T for a in inputs))
+    np.testing.assert_array_equal(after[1], np.array(s_next).T)
 
 
 def test_lane_kernel_flags_a_run_that_leaves_the_bound():
