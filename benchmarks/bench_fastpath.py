@@ -145,9 +145,12 @@ def chain(n: int, integrator: str, t_final: float) -> wm.Scenario:
                        watermark=wm.BernoulliWatermark(0.1), integrator=integrator)  # fmt: skip
 
 
-def per_run(sc: wm.Scenario, runs: int, batch: int) -> float:
+def per_run(sc: wm.Scenario, runs: int, batch: int, repeats: int = 3) -> float:
+    """ms per run, the least of ``repeats`` timings (one timing let a shared core's noise
+    put n = 16 below n = 8)."""
     summarise_batch(sc, list(range(batch)), batch_size=batch)  # build, compile
-    return 1e3 * timed(lambda: summarise_batch(sc, list(range(runs)), batch_size=batch)) / runs
+    call = lambda: summarise_batch(sc, list(range(runs)), batch_size=batch)  # noqa: E731
+    return 1e3 * min(timed(call) for _ in range(repeats)) / runs
 
 
 def scaling(protocol: Protocol, quick: bool) -> list[list[str]]:
@@ -234,7 +237,7 @@ def main() -> None:
     for line in statistics(protocol, args.stat_runs or (64 if args.quick else 256)):
         print("  " + line)
     if not args.no_scaling:
-        print("scaling (ms/run, one core: RK4 summaries in batches of 64, CVODES of 16):")
+        print("scaling (ms/run, least of 3, one core; RK4 in batches of 64, CVODES of 16):")
         print(table(["case", "RK4 ms/run", "CVODES ms/run"], scaling(protocol, args.quick)))
     print(load_line())
 
