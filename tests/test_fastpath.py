@@ -180,7 +180,7 @@ def _scalar_c_run(monkeypatch, scenario: wm.Scenario) -> wm.SimulationResult:
     """``scenario`` on the lane kernel built without libmvec (libm's calls, as the VM)."""
     _fresh_loops(monkeypatch)
     with monkeypatch.context() as m:
-        m.setattr(_lanes, "has_avx2", lambda: False)
+        m.setattr(_lanes, "has_avx2", lambda: False)  # the scalar build
         res = wm.simulate(scenario, seed=0)
     assert res.settings["rk4_backend"] == "c" and "libmvec" not in res.settings["rk4_note"]
     _fresh_loops(monkeypatch)

@@ -7,7 +7,11 @@ the whole horizon, and ``e^t`` for where an unstable run crosses the blow-up bou
 
 from __future__ import annotations
 
+import ctypes
 import math
+import platform
+import subprocess
+import sys
 from contextlib import nullcontext
 
 import casadi as ca
@@ -19,7 +23,7 @@ from wmcasadi.signals import _compiled
 from wmcasadi.signals.noise import UniformNoise
 from wmcasadi.signals.watermarks import BernoulliWatermark
 from wmcasadi.simulation import _cache, _lanes
-from wmcasadi.simulation._lanes import has_avx2, lane_kernel, lane_source
+from wmcasadi.simulation._lanes import lane_kernel, lane_source, libmvec_functions
 from wmcasadi.simulation.simulate import summarise_batch
 
 pytestmark = pytest.mark.skipif(_compiled.find_compiler() is None, reason="no C compiler")
@@ -60,11 +64,14 @@ def _vm_equal(vector_math: bool):
     return lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
 
 
+_NO_LIBMVEC = "libmvec's AVX2 functions need x86-64 glibc (2.22 or later) and an AVX2 CPU"
+
+
 @pytest.mark.parametrize("vector_math", [False, True])
 @pytest.mark.parametrize("B", [1, 5, 8])  # 5: the last lane group is padded
 def test_lane_kernel_equals_the_vm(B, vector_math):
-    if vector_math and not has_avx2():
-        pytest.skip("libmvec's AVX2 functions need an x86-64 glibc machine with AVX2")
+    if vector_math and not libmvec_functions():
+        pytest.skip(_NO_LIBMVEC)
     step = _step()
     kernel, note = lane_kernel(step, "lanes_test_kernel", vector_math=vector_math)
     assert kernel is not None, note
@@ -92,26 +99,30 @@ def test_lane_kernel_equals_the_vm(B, vector_math):
         equal(out2[b], np.array(o).T[:, [3, 0]])
 
 
-@pytest.mark.skipif(not has_avx2(), reason="libmvec's AVX2 functions need x86-64 glibc AVX2")
+@pytest.mark.skipif(not libmvec_functions(), reason=_NO_LIBMVEC)
 def test_libmvec_functions_are_within_4_ulp_of_libm():
-    """glibc's stated bound for its vector functions, checked here against Python's math
-    module (libm) on 24,000 arguments per function, the kernel's way: 4 lanes per call."""
+    """glibc's stated bound for its vector functions (to the exact value), checked here
+    against Python's math module (libm) on 24,000 arguments per function that this
+    machine's libmvec has, the kernel's way: 4 lanes per call."""
     s, w = ca.SX.sym("s", 1), ca.SX.sym("w", 2)
     xi, att, th = ca.SX.sym("xi", 1), ca.SX.sym("att", 1), ca.SX.sym("theta", 1)
     x, pos = w[0], w[1]
     funcs = [(ca.sin, math.sin, x), (ca.cos, math.cos, x), (ca.tan, math.tan, x),
              (ca.atan, math.atan, x), (ca.tanh, math.tanh, x), (ca.exp, math.exp, x),
              (ca.log, math.log, pos)]  # fmt: skip
+    funcs = [f for f in funcs if f"_ZGVdN4v_{f[1].__name__}" in libmvec_functions()]
     out = ca.vertcat(*(f(a) for f, _, a in funcs))
     step = ca.Function("step", [s, w, xi, att, th], [s, out])
     kernel, note = lane_kernel(step, "lanes_test_libmvec", vector_math=True)
     assert kernel is not None and kernel.vector_math, note
+    assert all(f"{f[1].__name__}" in note for f in funcs), note
     rng = np.random.default_rng(7)
     B, L = 8, 3000
     W = np.stack([rng.uniform(-30, 30, (B, L)), np.exp(rng.uniform(-30, 30, (B, L)))], axis=2)
     inputs = [W, np.zeros((B, L, 1)), np.zeros((B, L, 1)), np.zeros((B, L, 1))]
     got = np.empty((B, L, len(funcs)))
-    assert kernel(np.zeros((B, 1)), inputs, False, None, got, np.arange(7, dtype=np.intc), 1.0)
+    sel = np.arange(len(funcs), dtype=np.intc)
+    assert kernel(np.zeros((B, 1)), inputs, False, None, got, sel, 1.0)
     args = {id(x): W[..., 0].ravel(), id(pos): W[..., 1].ravel()}
     for i, (_, ref, a) in enumerate(funcs):
         want = np.array([ref(v) for v in args[id(a)]])
@@ -119,13 +130,14 @@ def test_libmvec_functions_are_within_4_ulp_of_libm():
         assert ulps.max() <= 4.0, (ref.__name__, ulps.max())
 
 
+@pytest.mark.skipif(not libmvec_functions(), reason=_NO_LIBMVEC)
 def test_a_vector_build_that_does_not_link_falls_back_to_libms_calls(monkeypatch, tmp_path):
     monkeypatch.setenv("WMCASADI_CACHE_DIR", str(tmp_path))
-    no_lib = {"flags": ("-Wl,--no-undefined",), "libs": ("-lno_such_vector_library",)}
-    monkeypatch.setattr(_lanes, "_VECTOR_BUILD", no_lib)
+    monkeypatch.setattr(_lanes, "_LIBMVEC", ("-lno_such_vector_library",))
     kernel, note = lane_kernel(_step(), "lanes_test_fallback", vector_math=True)
     assert kernel is not None and not kernel.vector_math, note
-    assert "libmvec" not in note
+    assert "libmvec's" not in note
+    assert "the AVX2 build failed" in note and "no_such_vector_library" in note
     # the scalar build is the VM's bit for bit
     B, L = 4, 20
     rng = np.random.default_rng(3)
@@ -134,6 +146,22 @@ def test_a_vector_build_that_does_not_link_falls_back_to_libms_calls(monkeypatch
     assert kernel(S, inputs, False, after, out, np.arange(4, dtype=np.intc), 1e3)
     s_next, _ = _step().mapaccum("acc", L)(S0[1], *(a[1].T for a in inputs))
     np.testing.assert_array_equal(after[1], np.array(s_next).T)
+
+
+def test_libmvec_is_found_where_the_machine_has_it():
+    """Independent of the library's own checks: the CPU flags by grep, the C library by
+    the interpreter, libmvec and its cosine by ctypes."""
+    grep = subprocess.run(["grep", "-qw", "avx2", "/proc/cpuinfo"], check=False)
+    try:
+        cos = hasattr(ctypes.CDLL("libmvec.so.1"), "_ZGVdN4v_cos")
+    except OSError:
+        cos = False
+    expected = (sys.platform == "linux" and platform.machine() == "x86_64"
+                and platform.libc_ver()[0] == "glibc" and grep.returncode == 0 and cos)  # fmt: skip
+    assert ("_ZGVdN4v_cos" in libmvec_functions()) == expected
+    if expected:  # a step with libm functions is built with it
+        kernel, note = lane_kernel(_step(), "lanes_test_found")
+        assert kernel is not None and kernel.vector_math and "libmvec's" in note, note
 
 
 def test_lane_kernel_flags_a_run_that_leaves_the_bound():

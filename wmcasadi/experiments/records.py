@@ -248,7 +248,9 @@ def records_from_results(
     windows: DetectionWindows,
 ) -> tuple[RunRecord, ...]:
     """:func:`record_from_result` of every run, the running maxima and window maxima over
-    all runs at once when they share the sample grid and attack start (a chunk's runs do)."""
+    all runs at once when they share the sample grid and attack start (a chunk's runs do).
+    The grid ``t`` must increase (a simulation's and a loaded file's do): the samples
+    before the attack are then its first ones."""
     if len(results) != len(indices):
         raise InvalidInputError(f"{len(results)} results but {len(indices)} indices")
     if not results:

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import ctypes
 import platform
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -39,14 +39,14 @@ from numpy.typing import NDArray
 from .._validation import FloatArray
 from ..signals._compiled import compile_library
 
-__all__ = ["LANES", "LaneKernel", "has_avx2", "lane_kernel", "lane_source"]
+__all__ = ["LANES", "LaneKernel", "has_avx2", "lane_kernel", "lane_source", "libmvec_functions"]
 
 #: glibc's vector math library (libmvec): the AVX2 variants, 4 doubles per call, of the libm
-#: functions printed lane by lane otherwise (glibc 2.22 has sin, cos, exp and log, 2.35 the
-#: others; a build that does not link falls back to the scalar calls).  Within 4 ulp of libm
-#: (glibc's manual), not its bit pattern; on the robot's loop a cosine costs 1.2 ns here
-#: against 6.9 ns for four scalar calls' share, and the 8 cosines per step were a fifth of
-#: a Monte-Carlo run's CPU time.
+#: functions printed lane by lane otherwise; glibc 2.22 has sin, cos, exp and log, 2.35 the
+#: others (:func:`libmvec_functions` says which this machine has).  Within 4 ulp of the
+#: exact value (glibc's manual), not libm's bit pattern.  A cosine took 1.2 ns per argument
+#: against 6.9 ns for libm's (a C loop here), and libm's cosine had been a fifth of a
+#: Monte-Carlo run's CPU time on the robot (8 per step).
 _VECTOR_MATH = {
     ca.OP_SIN: "_ZGVdN4v_sin",
     ca.OP_COS: "_ZGVdN4v_cos",
@@ -57,8 +57,10 @@ _VECTOR_MATH = {
     ca.OP_ATAN: "_ZGVdN4v_atan",
 }
 
-#: Flags and libraries of a build with vector math: AVX2 only (one variant, no clones).
-_VECTOR_BUILD = {"flags": ("-mavx2", "-Wl,--no-undefined"), "libs": ("-lmvec",)}
+#: Flags of the AVX2 build (one variant, no target clones; every symbol resolved at link
+#: time), and the library of the vector functions it calls.
+_AVX2_FLAGS = ("-mavx2", "-Wl,--no-undefined")
+_LIBMVEC = ("-lmvec",)
 
 #: Runs advanced side by side, one AVX2 register of doubles per value (GCC's vector
 #: extension: the compiler keeps the step's values in registers, as in CasADi's scalar
@@ -111,7 +113,8 @@ typedef double vd __attribute__((vector_size(NL * sizeof(double))));
 typedef long long vl __attribute__((vector_size(NL * sizeof(double))));
 
 /* always inlined: compiled inside each clone, so that no vector crosses a call between
-   an AVX2 clone and baseline code (their ABIs differ) */
+   an AVX2 clone and baseline code (their ABIs differ); the AVX2 build passes vectors only
+   to libmvec's AVX2 functions */
 static inline __attribute__((always_inline)) vd bc(double c) {{
   vd r;
   for (int j = 0; j < NL; ++j) r[j] = c;
@@ -177,7 +180,7 @@ def _literal(value: float) -> str:
 
 
 #: The kernel's ISA: compiled for AVX2 and for the baseline CPU, chosen when the library is
-#: loaded; or, with vector math, for AVX2 only (the build's -mavx2).
+#: loaded (the scalar build); or for AVX2 only (the build's -mavx2).
 _CLONES = """\
 /* {n_in} inputs (s, w, xi, att, theta), 2 outputs (s_next, out) of one run's step;
    compiled for AVX2 and for the baseline CPU, chosen when the library is loaded */
@@ -189,7 +192,7 @@ __attribute__((target_clones("avx2", "default")))
 """
 _AVX2 = """\
 /* {n_in} inputs (s, w, xi, att, theta), 2 outputs (s_next, out) of one run's step;
-   compiled for AVX2, with libmvec's vector functions */
+   compiled for AVX2, with libmvec's vector functions declared here */
 {declarations}
 """
 
@@ -205,6 +208,19 @@ def has_avx2() -> bool:
 
 
 @lru_cache(maxsize=1)
+def libmvec_functions() -> frozenset[str]:
+    """The functions of :data:`_VECTOR_MATH` that this machine's libmvec exports, empty
+    without AVX2 (:func:`has_avx2`) or without libmvec; looked up once per process."""
+    if not has_avx2():
+        return frozenset()
+    try:
+        lib = ctypes.CDLL("libmvec.so.1")
+    except OSError:
+        return frozenset()
+    return frozenset(f for f in _VECTOR_MATH.values() if hasattr(lib, f))
+
+
+@lru_cache(maxsize=1)
 def _cpu_flags() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -215,19 +231,33 @@ def _cpu_flags() -> str:
     return ""
 
 
-def lane_source(step: ca.Function, name: str, *, vector_math: bool = False) -> str | None:
+def lane_source(
+    step: ca.Function, name: str, *, avx2_functions: Collection[str] | None = None
+) -> str | None:
     """C source of the lane kernel ``name`` for ``step`` ``(s, w, xi, att, theta) ->
     (s_next, out)`` (dense column vectors), or None if it holds an operation this emitter
-    does not print.  With ``vector_math`` the functions of :data:`_VECTOR_MATH` are
-    libmvec's AVX2 calls (the source then needs :data:`_VECTOR_BUILD`), else libm's lane
-    by lane, the VM's bit for bit."""
+    does not print.
+
+    ``avx2_functions`` None: the scalar build, libm's functions lane by lane (the VM's bit
+    for bit), for AVX2 and the baseline CPU.  A collection of libmvec names (of
+    :data:`_VECTOR_MATH`): the AVX2 build, which calls those of them on whole vectors (it
+    needs :data:`_AVX2_FLAGS`, and :data:`_LIBMVEC` if it calls any)."""
+    emitted = _emit(step, name, avx2_functions)
+    return None if emitted is None else emitted[0]
+
+
+def _emit(
+    step: ca.Function, name: str, avx2_functions: Collection[str] | None
+) -> tuple[str, frozenset[str]] | None:
+    """:func:`lane_source` and the libmvec functions it calls."""
+    vector = frozenset(avx2_functions or ())
     sizes = [step.nnz_in(i) for i in range(step.n_in())]
     n_s, n_out = step.nnz_out(0), step.nnz_out(1)
     if step.n_in() != 5 or step.n_out() != 2 or sizes[0] != n_s:
         return None
     if any(not step.sparsity_in(i).is_dense() for i in range(5)):
         return None
-    body, used, calls = [], {0}, set()
+    body, used, calls = [], {0}, set[str]()
     lanes = "for (j = 0; j < NL; ++j) "
     for k in range(step.n_instructions()):
         op, out = step.instruction_id(k), step.instruction_output(k)
@@ -250,7 +280,7 @@ def lane_source(step: ca.Function, name: str, *, vector_math: bool = False) -> s
         elif op in _BINARY:
             expr = _BINARY[op].format(x=f"w{arg[0]}[j]", y=f"w{arg[1]}[j]")
             body.append(f"{lanes}{o}[j] = {expr};")
-        elif vector_math and op in _VECTOR_MATH:
+        elif _VECTOR_MATH.get(op) in vector:
             calls.add(_VECTOR_MATH[op])
             body.append(f"{o} = {_VECTOR_MATH[op]}(w{arg[0]});")
         elif op in _UNARY:
@@ -258,7 +288,7 @@ def lane_source(step: ca.Function, name: str, *, vector_math: bool = False) -> s
         else:
             return None
     loops = "".join(f"      {line}\n" for line in body)
-    if vector_math:
+    if avx2_functions is not None:
         declarations = "".join(f"vd {c}(vd);\n" for c in sorted(calls))
         isa = _AVX2.format(n_in=5, declarations=declarations)
     else:
@@ -267,7 +297,7 @@ def lane_source(step: ca.Function, name: str, *, vector_math: bool = False) -> s
                work=", ".join(f"w{i}" for i in sorted(used)),
                n_s=n_s, n_out=max(n_out, 1), n_1=sizes[1], n_2=sizes[2], n_3=sizes[3],
                n_4=sizes[4])  # fmt: skip
-    return _HEAD.format(**fmt) + loops + _TAIL.format(**fmt)
+    return _HEAD.format(**fmt) + loops + _TAIL.format(**fmt), frozenset(calls)
 
 
 class LaneKernel:
@@ -325,33 +355,39 @@ class LaneKernel:
 
 
 def lane_kernel(
-    step: ca.Function, name: str = "rk4_lanes", *, vector_math: bool | None = None
+    step: ca.Function, name: str = "rk4_lanes", *, vector_math: bool = True
 ) -> tuple[LaneKernel | None, str]:
     """The lane kernel of ``step`` compiled and loaded, or None and why not (an operation
     :func:`lane_source` does not print, no compiler, or the compiler's error).
 
-    ``vector_math`` (default: :func:`has_avx2`) builds the AVX2 kernel with libmvec's vector
-    functions, and the scalar build if that one does not compile, link or load; False
-    builds the scalar one, whose numbers are CasADi VM's bit for bit.  The note is the
-    library and, for vector math, says so.
+    With ``vector_math``, on a machine with AVX2 (:func:`has_avx2`), the AVX2 build that
+    calls libmvec's vector functions (those :func:`libmvec_functions` finds), and the scalar
+    build if that one does not compile, link or load; without, or elsewhere, the scalar
+    build, whose numbers are CasADi VM's bit for bit.  The note is the library, the build
+    and, after a fallback, why the AVX2 build failed.
     """
-    if lane_source(step, name) is None:
-        return None, "the step holds an operation the lane emitter does not print"
     widths = tuple(step.nnz_in(i) for i in range(1, 5))
-    tried = []
-    wanted = has_avx2() if vector_math is None else vector_math
-    for vector in (True, False) if wanted else (False,):
-        source = lane_source(step, name, vector_math=vector)
-        assert source is not None  # the same instructions as above
-        build: dict[str, tuple[str, ...]] = _VECTOR_BUILD if vector else {}
-        library, note = compile_library(name, source, **build)
+    builds = ([libmvec_functions()] if vector_math and has_avx2() else []) + [None]
+    failed: list[str] = []
+    for functions in builds:
+        emitted = _emit(step, name, functions)
+        if emitted is None:
+            return None, "the step holds an operation the lane emitter does not print"
+        source, calls = emitted
+        flags = () if functions is None else _AVX2_FLAGS
+        library, note = compile_library(name, source, flags=flags, libs=_LIBMVEC if calls else ())
         if library is None:
-            tried.append(note)
+            failed.append(note)
             continue
         try:
-            kernel = LaneKernel(library, name, step.nnz_out(0), widths, vector_math=vector)
+            kernel = LaneKernel(library, name, step.nnz_out(0), widths, vector_math=bool(calls))
         except OSError as exc:  # a corrupt or foreign library in the cache
-            tried.append(f"could not load {library}: {exc}")
+            failed.append(f"could not load {library}: {exc}")
             continue
-        return kernel, (f"{note} (AVX2, libmvec's vector functions)" if vector else note)
-    return None, "; ".join(tried)
+        if functions is not None:
+            names = ", ".join(sorted(c.rsplit("_", 1)[1] for c in calls))
+            note += f" (AVX2, libmvec's {names})" if calls else " (AVX2)"
+        elif failed:
+            note += f" (the AVX2 build failed: {failed[0]})"
+        return kernel, note
+    return None, "; ".join(failed)
