@@ -219,10 +219,15 @@ def parse() -> argparse.Namespace:
     ap.add_argument("--only", choices=("codesign", "threshold"), default=None)
     ap.add_argument("--iterations", type=int, default=2, help="Algorithm 2 iterations")
     args = ap.parse_args()
-    args.pervertex_max_vertices = args.pervertex_max_vertices or 4096
-    args.max_vertices = args.max_vertices or (32 if args.quick else 256)
-    args.fresh_max_vertices = args.fresh_max_vertices or (8 if args.quick else 32)
-    args.const_max_vertices = args.const_max_vertices or (4 if args.quick else 8)
+    defaults = {  # None: not given (0 is given: that mode is not run)
+        "pervertex_max_vertices": 4096,
+        "max_vertices": 32 if args.quick else 256,
+        "fresh_max_vertices": 8 if args.quick else 32,
+        "const_max_vertices": 4 if args.quick else 8,
+    }
+    for name, value in defaults.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
     return args
 
 

@@ -91,13 +91,16 @@ def _solve_retrying(
 def _solve_once(problem: cp.Problem, solver: str, opts: dict[str, Any]) -> SolveInfo:
     t0 = time.perf_counter()
     message = ""
+    used = {**BASE_OPTIONS.get(solver.upper(), {}), **opts}  # what the solver is given
     try:
         with warnings.catch_warnings():
             # cvxpy warns on inaccurate solutions; the status says it and is acted on
             warnings.filterwarnings("ignore", message="Solution may be inaccurate")
             # a batched vertex LMI (certify._vertex_lmi) is canonicalised by the SCIPY backend
             warnings.filterwarnings("ignore", message=".*don't support CPP backend")
-            problem.solve(solver=solver, **{**BASE_OPTIONS.get(solver.upper(), {}), **opts})
+            # no warm start: cvxpy would re-solve on the cached Clarabel solver, which keeps
+            # the settings of the previous solve that are not given again (cvxpy #2788)
+            problem.solve(solver=solver, warm_start=False, **used)
         status = str(problem.status)
     except cp.error.SolverError as exc:
         status, message = "solver_error", str(exc)
@@ -114,7 +117,7 @@ def _solve_once(problem: cp.Problem, solver: str, opts: dict[str, Any]) -> Solve
         compile_time=max(wall - solve_time, 0.0),
         solve_time=solve_time,
         iterations=None if stats is None else stats.num_iters,
-        message=message + (f" (options {opts})" if opts else ""),
+        message=message + (f" (options {used})" if used else ""),
     )
 
 
