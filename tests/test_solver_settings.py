@@ -3,12 +3,13 @@
 cvxpy re-solves a problem on its cached Clarabel solver, whose settings stay those of the
 previous solve unless given again (cvxpy issue #2788, seen on cvxpy 1.9.3): a solve with
 ``max_iter=1`` made every later solve of that problem stop after one iteration, and a
-fallback solve carried its settings into the next one.  ``certify.lmi`` solves without
-warm start, so each solve builds its solver from its own settings.
+fallback solve carried its settings into the next one.  ``certify.lmi`` gives every key an
+earlier solve of the problem set again, at Clarabel's default.
 """
 
 from __future__ import annotations
 
+import clarabel
 import cvxpy as cp
 import numpy as np
 
@@ -28,7 +29,7 @@ def test_a_solve_does_not_inherit_the_settings_of_the_previous_one():
     again = solve(problem)
     assert again.status == "optimal", again.message
     assert again.iterations is not None and again.iterations > 1
-    assert "max_iter" not in again.message
+    assert f"'max_iter': {clarabel.DefaultSettings().max_iter}" in again.message
 
 
 def test_the_message_names_the_settings_the_solver_was_given():

@@ -88,19 +88,39 @@ def _solve_retrying(
     return SolveInfo(info.status, solver, compile_time, solve_time, info.iterations, info.message)
 
 
+def _settings(problem: cp.Problem, solver: str, opts: dict[str, Any]) -> dict[str, Any]:
+    """What a solve of ``problem`` gives ``solver``: :data:`BASE_OPTIONS` and ``opts``, and
+    for Clarabel every key an earlier solve of the same problem set, back at Clarabel's
+    default.  cvxpy re-solves a problem on its cached Clarabel solver, which keeps the
+    settings not given again (cvxpy #2788): a fallback's settings would otherwise carry
+    into the later solves of a bisection.  The cached solver itself is kept, as Clarabel's
+    update path gives other iterates than a fresh setup (a fresh solver per solve failed
+    to certify the pendulum notebook's threshold)."""
+    used = {**BASE_OPTIONS.get(solver.upper(), {}), **opts}
+    if solver.upper() != "CLARABEL":
+        return used
+    earlier: set[str] = problem.__dict__.setdefault("_wmcasadi_clarabel_keys", set())
+    stale = earlier - used.keys()
+    if stale:
+        import clarabel
+
+        defaults = clarabel.DefaultSettings()
+        used = {**{k: getattr(defaults, k) for k in sorted(stale)}, **used}
+    earlier.update(used)
+    return used
+
+
 def _solve_once(problem: cp.Problem, solver: str, opts: dict[str, Any]) -> SolveInfo:
     t0 = time.perf_counter()
     message = ""
-    used = {**BASE_OPTIONS.get(solver.upper(), {}), **opts}  # what the solver is given
+    used = _settings(problem, solver, opts)
     try:
         with warnings.catch_warnings():
             # cvxpy warns on inaccurate solutions; the status says it and is acted on
             warnings.filterwarnings("ignore", message="Solution may be inaccurate")
             # a batched vertex LMI (certify._vertex_lmi) is canonicalised by the SCIPY backend
             warnings.filterwarnings("ignore", message=".*don't support CPP backend")
-            # no warm start: cvxpy would re-solve on the cached Clarabel solver, which keeps
-            # the settings of the previous solve that are not given again (cvxpy #2788)
-            problem.solve(solver=solver, warm_start=False, **used)
+            problem.solve(solver=solver, **used)
         status = str(problem.status)
     except cp.error.SolverError as exc:
         status, message = "solver_error", str(exc)
