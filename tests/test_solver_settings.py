@@ -1,15 +1,13 @@
-"""Each LMI solve runs with the settings it reports, whatever the same problem ran with before.
+"""An LMI solve runs with the settings its message names, the earlier solves' included.
 
 cvxpy re-solves a problem on its cached Clarabel solver, whose settings stay those of the
-previous solve unless given again (cvxpy issue #2788, seen on cvxpy 1.9.3): a solve with
-``max_iter=1`` made every later solve of that problem stop after one iteration, and a
-fallback solve carried its settings into the next one.  ``certify.lmi`` gives every key an
-earlier solve of the problem set again, at Clarabel's default.
+previous solve unless given again (cvxpy issue #2788, seen on cvxpy 1.9.3). ``certify.lmi``
+makes that explicit: a problem's later solves are given the settings of its earlier ones
+(a fallback's stay in effect for the rest of a bisection), and each message names them.
 """
 
 from __future__ import annotations
 
-import clarabel
 import cvxpy as cp
 import numpy as np
 
@@ -22,17 +20,20 @@ def _lmi() -> cp.Problem:
     return cp.Problem(cp.Minimize(cp.trace(P)), [P >> np.eye(3), A.T @ P + P @ A << -np.eye(3)])
 
 
-def test_a_solve_does_not_inherit_the_settings_of_the_previous_one():
-    problem = _lmi()
-    stopped = solve(problem, solver_options={"max_iter": 1})
-    assert stopped.status != "optimal" and "'max_iter': 1" in stopped.message
-    again = solve(problem)
-    assert again.status == "optimal", again.message
-    assert again.iterations is not None and again.iterations > 1
-    assert f"'max_iter': {clarabel.DefaultSettings().max_iter}" in again.message
-
-
 def test_the_message_names_the_settings_the_solver_was_given():
     info = solve(_lmi(), solver_options={"max_iter": 1})
+    assert info.status != "optimal"
     # the base setting (one thread) and the caller's
     assert "'max_threads': 1" in info.message and "'max_iter': 1" in info.message
+
+
+def test_a_problems_later_solves_keep_its_earlier_settings_and_say_so():
+    problem = _lmi()
+    solve(problem, solver_options={"max_iter": 1})
+    again = solve(problem, solver_options={})  # no fallback: one solve
+    assert again.status != "optimal" and "'max_iter': 1" in again.message
+    more = solve(problem, solver_options={"max_iter": 50})
+    assert more.status == "optimal" and "'max_iter': 50" in more.message
+    assert more.iterations is not None and more.iterations > 1
+    fresh = solve(_lmi())  # another problem starts from the defaults
+    assert fresh.status == "optimal" and "max_iter" not in fresh.message

@@ -89,25 +89,20 @@ def _solve_retrying(
 
 
 def _settings(problem: cp.Problem, solver: str, opts: dict[str, Any]) -> dict[str, Any]:
-    """What a solve of ``problem`` gives ``solver``: :data:`BASE_OPTIONS` and ``opts``, and
-    for Clarabel every key an earlier solve of the same problem set, back at Clarabel's
-    default.  cvxpy re-solves a problem on its cached Clarabel solver, which keeps the
-    settings not given again (cvxpy #2788): a fallback's settings would otherwise carry
-    into the later solves of a bisection.  The cached solver itself is kept, as Clarabel's
-    update path gives other iterates than a fresh setup (a fresh solver per solve failed
-    to certify the pendulum notebook's threshold)."""
+    """What a solve of ``problem`` gives ``solver``: :data:`BASE_OPTIONS`, for Clarabel the
+    settings the earlier solves of the same problem gave (a fallback's stay in effect), and
+    ``opts`` over them.  cvxpy re-solves a problem on its cached Clarabel solver, which
+    keeps the settings not given again (cvxpy #2788); giving them explicitly makes that
+    behaviour ours, independent of the cvxpy version and stated in the solve's message.
+    Settings that worked stay for the rest of a bisection or an Algorithm 2 loop: reset to
+    the defaults instead, the robot's default design certified 0.572 instead of 0.420
+    (docs/lmi_scale.md, Sec. 6)."""
     used = {**BASE_OPTIONS.get(solver.upper(), {}), **opts}
     if solver.upper() != "CLARABEL":
         return used
-    earlier: set[str] = problem.__dict__.setdefault("_wmcasadi_clarabel_keys", set())
-    stale = earlier - used.keys()
-    if stale:
-        import clarabel
-
-        defaults = clarabel.DefaultSettings()
-        used = {**{k: getattr(defaults, k) for k in sorted(stale)}, **used}
+    earlier: dict[str, Any] = problem.__dict__.setdefault("_wmcasadi_clarabel_settings", {})
     earlier.update(used)
-    return used
+    return dict(earlier)
 
 
 def _solve_once(problem: cp.Problem, solver: str, opts: dict[str, Any]) -> SolveInfo:
