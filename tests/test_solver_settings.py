@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import cvxpy as cp
 import numpy as np
+import pytest
 
 from wmcasadi.certify.lmi import solve
+from wmcasadi.exceptions import InvalidInputError
 
 
 def _lmi() -> cp.Problem:
@@ -37,3 +39,20 @@ def test_a_problems_later_solves_keep_its_earlier_settings_and_say_so():
     assert more.iterations is not None and more.iterations > 1
     fresh = solve(_lmi())  # another problem starts from the defaults
     assert fresh.status == "optimal" and "max_iter" not in fresh.message
+
+
+def test_the_earlier_settings_stay_where_cvxpy_builds_a_new_solver():
+    # Clarabel cannot change equilibrate_enable on update: cvxpy builds a new solver from
+    # the given settings alone, which would have dropped max_iter = 1
+    problem = _lmi()
+    solve(problem, solver_options={"max_iter": 1})
+    again = solve(problem, solver_options={"equilibrate_enable": False})
+    assert again.status != "optimal" and again.iterations == 1
+    assert "'max_iter': 1" in again.message and "'equilibrate_enable': False" in again.message
+
+
+def test_refused_settings_are_not_kept():
+    problem = _lmi()
+    with pytest.raises(InvalidInputError, match="refused by CLARABEL"):
+        solve(problem, solver_options={"no_such_setting": 1})
+    assert solve(problem, solver_options={}).status == "optimal"

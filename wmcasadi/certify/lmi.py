@@ -88,21 +88,27 @@ def _solve_retrying(
     return SolveInfo(info.status, solver, compile_time, solve_time, info.iterations, info.message)
 
 
+#: Where a Problem keeps the Clarabel settings its solves were given (see :func:`_settings`).
+_KEPT = "_wmcasadi_clarabel_settings"
+
+
 def _settings(problem: cp.Problem, solver: str, opts: dict[str, Any]) -> dict[str, Any]:
     """What a solve of ``problem`` gives ``solver``: :data:`BASE_OPTIONS`, for Clarabel the
-    settings the earlier solves of the same problem gave (a fallback's stay in effect), and
-    ``opts`` over them.  cvxpy re-solves a problem on its cached Clarabel solver, which
-    keeps the settings not given again (cvxpy #2788); giving them explicitly makes that
-    behaviour ours, independent of the cvxpy version and stated in the solve's message.
-    Settings that worked stay for the rest of a bisection or an Algorithm 2 loop: reset to
-    the defaults instead, the robot's default design certified 0.572 instead of 0.420
+    settings the earlier solves of the same problem were given (a fallback's stay in
+    effect), and ``opts`` over them.
+
+    This is a policy of ours, stated in each solve's message.  cvxpy re-solves a problem on
+    its cached Clarabel solver, which keeps the settings not given again (cvxpy #2788), but
+    only when Clarabel allows the update; otherwise (a data update not allowed, or a
+    setting Clarabel cannot change on update, such as ``equilibrate_enable``) it builds a
+    new solver from the given settings alone.  Keeping every earlier setting makes the
+    settings independent of that path and of the cvxpy version.  Resetting them to the
+    defaults instead made the robot's default design certify 0.572 where this gives 0.416
     (docs/lmi_scale.md, Sec. 6)."""
     used = {**BASE_OPTIONS.get(solver.upper(), {}), **opts}
     if solver.upper() != "CLARABEL":
         return used
-    earlier: dict[str, Any] = problem.__dict__.setdefault("_wmcasadi_clarabel_settings", {})
-    earlier.update(used)
-    return dict(earlier)
+    return {**problem.__dict__.get(_KEPT, {}), **used}
 
 
 def _solve_once(problem: cp.Problem, solver: str, opts: dict[str, Any]) -> SolveInfo:
@@ -123,6 +129,8 @@ def _solve_once(problem: cp.Problem, solver: str, opts: dict[str, Any]) -> Solve
         # Clarabel refuses an unknown or wrong-typed setting with a bare TypeError, and a
         # negative count (max_iter=-3) with an OverflowError of its Rust conversion
         raise InvalidInputError(f"solver_options {opts} are refused by {solver}: {exc}") from exc
+    if solver.upper() == "CLARABEL":  # kept once Clarabel took them (not after a refusal)
+        problem.__dict__[_KEPT] = used
     wall = time.perf_counter() - t0
     stats = problem.solver_stats if status != "solver_error" else None
     solve_time = float(stats.solve_time) if stats is not None and stats.solve_time else 0.0
